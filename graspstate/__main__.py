@@ -1,0 +1,5 @@
+import sys
+
+from graspstate.cli import main
+
+sys.exit(main())
