@@ -7,7 +7,8 @@ Frames
 - ``C``  camera: OpenCV convention, z forward along the optical axis, x right, y down.
 - ``F``  a hand link (one frame per URDF link).
 - ``W``  world (simulator only; the estimator never sees it).
-- ``T``  an AprilTag: origin at the tag centre, z out of the printed face.
+- ``T``  an AprilTag: origin at the tag centre, x right and y down as the printed tag is seen
+  from the front, z into the object (libapriltag's convention).
 
 Names
 -----
