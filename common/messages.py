@@ -22,14 +22,47 @@ import msgspec
 SCHEMA_VERSION = 1
 
 
+_NUMBER_TYPES = frozenset((float, int))  # exact types: bool and numpy scalars are not numbers here
+
+
 class MessageError(ValueError):
     """A message could not be decoded or is invalid; the text names the type and field."""
 
 
 def _finite(name: str, values: Sequence[float]) -> None:
+    # Fast path (this runs for every message, hundreds of numbers each): the distinct element
+    # types, then one sum, which is finite only if every element is (inf and nan propagate).
+    # The type test matters for messages built in Python (msgspec checks types only when
+    # decoding): a bool or a numpy scalar would encode wrongly or not at all.
+    kinds = set(map(type, values))
+    if kinds <= _NUMBER_TYPES:
+        try:
+            if math.isfinite(sum(values, 0.0)):
+                return
+        except OverflowError:  # an int beyond float range: the loop below names it
+            pass
     for i, v in enumerate(values):
-        if not math.isfinite(v):
+        if type(v) not in _NUMBER_TYPES:
+            raise ValueError(f"field `{name}`[{i}] is {v!r} ({type(v).__name__}), expected a "
+                             "float (numpy scalars do not encode: use .tolist() or float())")
+        try:
+            finite = math.isfinite(v)
+        except OverflowError:
+            finite = False
+        if not finite:
             raise ValueError(f"field `{name}`[{i}] is {v}, expected a finite number")
+
+
+def _int(name: str, value: object, minimum: int = 0) -> None:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ValueError(f"field `{name}` is {value!r}, expected an integer")
+    if value < minimum:
+        raise ValueError(f"field `{name}` is {value}, expected >= {minimum}")
+
+
+def _choice(name: str, value: object, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise ValueError(f"field `{name}` is {value!r}, expected one of {', '.join(allowed)}")
 
 
 def _length(name: str, values: Sequence[object], n: int) -> None:
@@ -45,14 +78,16 @@ class Message(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     schema_version: int = SCHEMA_VERSION
 
     def __post_init__(self) -> None:
-        if self.schema_version != SCHEMA_VERSION:
+        if isinstance(self.schema_version, bool) or self.schema_version != SCHEMA_VERSION:
             raise ValueError(
-                f"field `schema_version` is {self.schema_version}, this build reads {SCHEMA_VERSION}"
+                f"field `schema_version` is {self.schema_version},"
+                f" this build reads {SCHEMA_VERSION}"
             )
-        if self.stamp_ns < 0:
-            raise ValueError(f"field `stamp_ns` is {self.stamp_ns}, expected >= 0")
-        if self.seq < 0:
-            raise ValueError(f"field `seq` is {self.seq}, expected >= 0")
+        # stamp_ns must fit MCAP's uint64 log time; int64 keeps it safe for numpy as well.
+        _int("stamp_ns", self.stamp_ns)
+        if self.stamp_ns >= 1 << 63:
+            raise ValueError(f"field `stamp_ns` is {self.stamp_ns}, expected < 2**63")
+        _int("seq", self.seq)
         self.check()
 
     def check(self) -> None:
@@ -99,13 +134,19 @@ class Image(Message, tag="Image"):
     data: bytes
 
     def check(self) -> None:
-        if self.width <= 0 or self.height <= 0:
-            raise ValueError(f"fields `width`/`height` are {self.width}x{self.height}, expected > 0")
+        _int("width", self.width, 1)
+        _int("height", self.height, 1)
+        _choice("encoding", self.encoding, ("jpeg", "png", "rgb8", "mono8"))
+        if not isinstance(self.data, bytes):
+            raise ValueError(f"field `data` is a {type(self.data).__name__}, expected bytes")
+        if not self.data:
+            raise ValueError("field `data` is empty")
         raw = {"rgb8": 3, "mono8": 1}.get(self.encoding)
         if raw is not None and len(self.data) != raw * self.width * self.height:
             raise ValueError(
-                f"field `data` has {len(self.data)} bytes, expected {raw * self.width * self.height}"
-                f" for {self.encoding} {self.width}x{self.height}"
+                f"field `data` has {len(self.data)} bytes,"
+                f" expected {raw * self.width * self.height} for {self.encoding}"
+                f" {self.width}x{self.height}"
             )
 
 
@@ -119,6 +160,8 @@ class CameraInfo(Message, tag="CameraInfo"):
     distortion: list[float] = []
 
     def check(self) -> None:
+        _int("width", self.width, 1)
+        _int("height", self.height, 1)
         _length("K", self.K, 9)
         _finite("K", self.K)
         _finite("distortion", self.distortion)
@@ -140,6 +183,7 @@ class Contact(msgspec.Struct, forbid_unknown_fields=True):
     force_N: list[float] | None = None
 
     def __post_init__(self) -> None:
+        _int("piece", self.piece)
         for name in ("c_o_P", "c_f_P", "normal_P"):
             _length(name, getattr(self, name), 3)
             _finite(name, getattr(self, name))
@@ -158,12 +202,26 @@ class ContactSet(Message, tag="ContactSet"):
     contacts: list[Contact]
     nq: int = 0
 
+    def check(self) -> None:
+        _int("nq", self.nq)
+        for i, c in enumerate(self.contacts):
+            if c.jacobian and len(c.jacobian) != 3 * self.nq:
+                raise ValueError(
+                    f"field `contacts`[{i}].`jacobian` has {len(c.jacobian)} elements,"
+                    f" expected 3 x nq = {3 * self.nq}"
+                )
+
 
 class TorqueContacts(Message, tag="TorqueContacts"):
     """Candidates that the measured torques make contacts: inside the friction cone, above the
     force threshold; ``force_N`` set on each."""
 
     contacts: list[Contact]
+
+    def check(self) -> None:
+        for i, c in enumerate(self.contacts):
+            if c.force_N is None:
+                raise ValueError(f"field `contacts`[{i}].`force_N` is missing")
 
 
 class FeatureSet(Message, tag="FeatureSet"):
@@ -176,13 +234,15 @@ class FeatureSet(Message, tag="FeatureSet"):
     sigma_px: float = 1.0
 
     def check(self) -> None:
+        _choice("source", self.source, ("apriltag", "extracted"))
         n = len(self.pixels_px) // 2
         if len(self.pixels_px) % 2:
             raise ValueError(f"field `pixels_px` has {len(self.pixels_px)} elements, not N x 2")
         _length("points_O", self.points_O, 3 * n)
         _finite("pixels_px", self.pixels_px)
         _finite("points_O", self.points_O)
-        if not (math.isfinite(self.sigma_px) and self.sigma_px > 0.0):
+        _finite("sigma_px", [self.sigma_px])
+        if self.sigma_px <= 0.0:
             raise ValueError(f"field `sigma_px` is {self.sigma_px}, expected > 0")
 
 
@@ -205,6 +265,8 @@ class GraspEstimate(Message, tag="GraspEstimate"):
         _length("bias_std_rad", self.bias_std_rad, len(self.bias_rad))
         _finite("bias_rad", self.bias_rad)
         _finite("bias_std_rad", self.bias_std_rad)
+        if any(v < 0.0 for v in self.bias_std_rad):
+            raise ValueError("field `bias_std_rad` has a negative standard deviation")
 
 
 class GroundTruth(Message, tag="GroundTruth"):
@@ -236,8 +298,8 @@ class SceneInit(Message, tag="SceneInit"):
     sigma_bias_rad: float
 
     def check(self) -> None:
-        _finite("sigma", [self.sigma_pos_m, self.sigma_rot_rad, self.sigma_bias_rad])
         for name in ("sigma_pos_m", "sigma_rot_rad", "sigma_bias_rad"):
+            _finite(name, [getattr(self, name)])
             if getattr(self, name) <= 0.0:
                 raise ValueError(f"field `{name}` is {getattr(self, name)}, expected > 0")
 
@@ -288,3 +350,44 @@ def type_for_key(key: str) -> type[Message]:
         if key == suffix or key.endswith("/" + suffix):
             return kind
     raise MessageError(f"no message type is defined for key `{key}`")
+
+
+def example(kind: type[M], stamp_ns: int = 1_000_000_000, seq: int = 0) -> M:
+    """A small valid ``kind`` message (for tests, schema examples and benchmarks): a two-joint
+    hand, a 4x2 image, one contact, one tag corner."""
+    pose = Pose(p_m=[0.01, -0.02, 0.08], quat_wxyz=[1.0, 0.0, 0.0, 0.0])
+    contact = Contact(
+        link="index_distal", piece=0, c_o_P=[0.0, 0.0, 0.05], c_f_P=[0.0, 0.0, 0.051],
+        normal_P=[0.0, 0.0, 1.0], distance_m=0.001, jacobian=[0.1] * 6, force_N=[0.0, 0.0, 2.0],
+    )
+    names = ["j0", "j1"]
+    fields: dict[str, dict[str, object]] = {
+        "JointState": {"names": names, "q_rad": [0.1, -0.2], "tau_Nm": [0.01, 0.02]},
+        "Image": {"width": 4, "height": 2, "encoding": "rgb8", "data": bytes(range(24))},
+        "CameraInfo": {
+            "width": 640, "height": 480, "K": [500.0, 0.0, 320.0, 0.0, 500.0, 240.0, 0.0, 0.0, 1.0],
+            "X_PC": pose, "distortion": [0.0] * 5,
+        },
+        "ContactSet": {"contacts": [contact], "nq": 2},
+        "TorqueContacts": {"contacts": [contact]},
+        "FeatureSet": {
+            "source": "apriltag", "pixels_px": [320.5, 240.25], "points_O": [0.01, 0.0, 0.02],
+            "sigma_px": 1.5,
+        },
+        "GraspEstimate": {
+            "mode": "joints", "X_PO": pose,
+            "pose_covariance": [1e-4 if i % 7 == 0 else 0.0 for i in range(36)],
+            "bias_rad": [0.01, -0.01], "bias_std_rad": [0.05, 0.05], "contacts": [contact],
+            "flags": ["no_features"],
+        },
+        "GroundTruth": {
+            "X_PO": pose, "q_true_rad": [0.1, -0.2], "bias_rad": [0.0, 0.01],
+            "contact_links": ["index_distal"],
+        },
+        "SceneInit": {
+            "scenario": "ketchup", "hand_model": "graspstate_hand", "object_model": "ketchup",
+            "joint_names": names, "X_PO_init": pose, "sigma_pos_m": 0.02, "sigma_rot_rad": 0.087,
+            "sigma_bias_rad": 0.087,
+        },
+    }
+    return kind(stamp_ns=stamp_ns, seq=seq, **fields[kind.__name__])

@@ -1,0 +1,120 @@
+"""JSON Schemas of the message types, generated from their msgspec definitions.
+
+One file per top-level message type, ``schemas/<TypeName>.json``, written deterministically
+(sorted keys, two-space indent, trailing newline) so that the committed files can be compared
+byte for byte with what the definitions in :mod:`graspstate.common.messages` produce. The same
+text is embedded in every MCAP channel of that type (schema encoding ``jsonschema``).
+
+The schema describes the JSON form of a message (``bytes`` as base64 strings); the msgpack form on
+the wire has the same structure with ``bytes`` as msgpack bin. Shape and value rules that JSON
+Schema does not carry (lengths tied to other fields, unit quaternions, finiteness) are enforced by
+the decoder, not by the schema.
+
+Usage::
+
+    python -m graspstate.common.schemas            # (re)write schemas/*.json
+    python -m graspstate.common.schemas --check    # exit 1 and list the files that drifted
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from functools import cache
+from pathlib import Path
+
+import msgspec
+
+from graspstate.common.log import get_logger, setup_logging
+from graspstate.common.messages import MESSAGE_TYPES, Message
+
+_log = get_logger("schemas")
+
+# schemas/ at the top of the repository (common/ is installed editable from there).
+DEFAULT_DIR = Path(__file__).resolve().parent.parent / "schemas"
+
+_BY_NAME: dict[str, type[Message]] = {kind.__name__: kind for kind in MESSAGE_TYPES}
+
+
+def message_type(kind: type[Message] | str) -> type[Message]:
+    """The message type itself, given the type or its name (e.g. ``"JointState"``)."""
+    if isinstance(kind, str):
+        try:
+            return _BY_NAME[kind]
+        except KeyError:
+            raise KeyError(f"no message type named `{kind}`") from None
+    if kind not in MESSAGE_TYPES:
+        raise KeyError(f"{kind!r} is not one of the message types")
+    return kind
+
+
+@cache
+def _schema_json(kind: type[Message]) -> str:
+    schema = msgspec.json.schema(kind)
+    return json.dumps(schema, indent=2, sort_keys=True, ensure_ascii=False) + "\n"
+
+
+def schema_json(kind: type[Message] | str) -> str:
+    """The JSON Schema of ``kind`` (a message type or its name) as deterministic text."""
+    return _schema_json(message_type(kind))
+
+
+def schema_path(out_dir: Path, kind: type[Message]) -> Path:
+    return Path(out_dir) / f"{kind.__name__}.json"
+
+
+def write_schemas(out_dir: Path | str = DEFAULT_DIR) -> list[Path]:
+    """Write every message type's schema into ``out_dir``; returns the paths written.
+
+    Files left over from removed types are not deleted (``drifted`` lists them)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for kind in MESSAGE_TYPES:
+        path = schema_path(out, kind)
+        path.write_text(schema_json(kind), encoding="utf-8")
+        written.append(path)
+    return written
+
+
+def drifted(out_dir: Path | str = DEFAULT_DIR) -> list[str]:
+    """Names of the files in ``out_dir`` that differ from the generated schemas: missing,
+    changed, or a ``.json`` file that no message type produces."""
+    out = Path(out_dir)
+    bad = []
+    expected = {schema_path(out, kind).name: schema_json(kind) for kind in MESSAGE_TYPES}
+    for name, text in expected.items():
+        path = out / name
+        if not path.is_file():
+            bad.append(f"{name} (missing)")
+        elif path.read_text(encoding="utf-8") != text:
+            bad.append(f"{name} (differs)")
+    if out.is_dir():
+        bad.extend(f"{p.name} (no such message type)" for p in sorted(out.glob("*.json"))
+                   if p.name not in expected)
+    return bad
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m graspstate.common.schemas",
+                                     description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=DEFAULT_DIR, help="schema folder")
+    parser.add_argument("--check", action="store_true",
+                        help="write nothing; exit 1 if any file differs from the definitions")
+    args = parser.parse_args(argv)
+    setup_logging()
+    if args.check:
+        bad = drifted(args.out)
+        for name in bad:
+            print(f"drifted: {args.out / name}", file=sys.stderr)
+        if bad:
+            print("regenerate with: python -m graspstate.common.schemas", file=sys.stderr)
+        return 1 if bad else 0
+    for path in write_schemas(args.out):
+        _log.info("wrote %s", path)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
