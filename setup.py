@@ -9,7 +9,11 @@ from pathlib import Path
 
 from setuptools import setup
 
-ROOTS = {"graspstate": "graspstate", "graspstate.common": "common", "graspstate.services": "services"}
+ROOTS = {
+    "graspstate": "graspstate",
+    "graspstate.common": "common",
+    "graspstate.services": "services",
+}
 
 
 def _packages() -> list[str]:

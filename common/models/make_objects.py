@@ -24,8 +24,9 @@ from pathlib import Path
 import coacd
 import manifold3d as mf
 import numpy as np
-from graspstate.common.log import get_logger, setup_logging
 from scipy.spatial import ConvexHull
+
+from graspstate.common.log import get_logger, setup_logging
 
 _LOG = get_logger("models.make_objects")
 OUT_DIR = Path(__file__).resolve().parent / "objects"

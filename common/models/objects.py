@@ -29,8 +29,9 @@ from typing import Any
 
 import coal
 import numpy as np
-from graspstate.common.geometry import convex_from_points
 from numpy.typing import ArrayLike, NDArray
+
+from graspstate.common.geometry import convex_from_points
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
@@ -116,7 +117,7 @@ class ConvexPiece:
     hull (outward unit normals), used by :meth:`contains`.
     """
 
-    vertices_O: F64  # noqa: N815 (frame suffix, see frames.py)
+    vertices_O: F64
     faces: I64
     shape: coal.ConvexBase
     plane_normals: F64
@@ -141,7 +142,7 @@ class TagDefinition:
     tag_id: int
     size_m: float
     X_OT: F64
-    corners_O: F64  # noqa: N815 (frame suffix, see frames.py)
+    corners_O: F64
 
 
 def _piece(path: Path) -> ConvexPiece:

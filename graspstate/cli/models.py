@@ -21,7 +21,8 @@ log = get_logger("models")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--hand", type=Path, default=None, help="hand URDF (default: the project hand)")
+    parser.add_argument("--hand", type=Path, default=None,
+                        help="hand URDF (default: the project hand)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 

@@ -86,7 +86,8 @@ def test_retract_and_local_delta_are_inverse() -> None:
     X = fr.pose(random_rotation(), rng.normal(size=3))
     r_O = rng.normal(size=3)
     d = np.r_[0, 0, 0, 1e-7 * rng.normal(size=3)]
-    moved = fr.transform_points(fr.retract(X, d), r_O[None])[0] - fr.transform_points(X, r_O[None])[0]
+    moved = (fr.transform_points(fr.retract(X, d), r_O[None])[0]
+             - fr.transform_points(X, r_O[None])[0])
     r_P = X[:3, :3] @ r_O
     np.testing.assert_allclose(moved, np.cross(d[3:], r_P), atol=1e-12)
 

@@ -16,6 +16,7 @@ from collections.abc import Callable
 import coal
 import numpy as np
 import pytest
+
 from graspstate.common import frames as fr
 from graspstate.common.geometry import (
     convex_from_points,

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial import ConvexHull
+
 from graspstate.common.models import make_objects
 from graspstate.common.models.objects import (
     OBJECT_NAMES,
@@ -23,7 +25,6 @@ from graspstate.common.models.objects import (
     ObjectModel,
     ObjectModelError,
 )
-from scipy.spatial import ConvexHull
 
 N_SAMPLES = 12000
 # name: (extent along x, y, z in m, with tolerance), mass range (kg)
