@@ -1,0 +1,101 @@
+"""Contact forces from joint torques, and torque contacts (paper Section III-B, Eq. 20).
+
+Sign convention (derived from virtual work, quasi-static): let ``tau`` (nq,) N m be the torque the
+actuators apply to the joints, positive along each joint's positive direction (MuJoCo's
+``qfrc_actuator``; what a torque sensor in the drive train reads), and ``f_i`` the force the object
+exerts on link i at ``c_f``. A virtual joint motion ``dq`` moves the contact points by ``J dq``;
+with the fingers at rest the actuator work balances the contact work,
+``tau . dq + sum_i f_i . J_i dq = 0``, so ``tau = -J^T f = J^T lambda`` with
+``lambda_i = -f_i``: **lambda is the force the link applies to the object** (Newton's third law),
+as in the paper. Hence ``lambda = (J^T)^+ tau``.
+
+Torque contact: a candidate whose ``lambda_i`` pushes into the object, i.e. lies in the friction
+cone around the inward surface normal ``-normal_P`` (``normal_P`` points out of the object towards
+the link, see :mod:`.contacts`): ``angle(lambda_i, -normal_P) <= friction angle``, and whose
+magnitude exceeds the threshold. A pulling force (pointing out of the object) is never a contact.
+
+Gravity and actuator offsets in the measured torques are not removed here: ``tau`` is taken as
+given (a caller that knows them subtracts them first).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from graspstate.common.estimation.contacts import ContactCandidates
+
+F64 = NDArray[np.float64]
+B = NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class TorqueConfig:
+    """Parameters of the torque contact test."""
+
+    friction_angle_rad: float = math.radians(45.0)  # half-angle of the friction cone
+    force_threshold_N: float = 5.0  # a force must be larger than this to count
+    rcond: float = 1e-3  # relative singular value cut-off of the pseudo-inverse of J^T
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.friction_angle_rad <= math.pi / 2:
+            raise ValueError(f"friction_angle_rad is {self.friction_angle_rad}, expected [0, pi/2]")
+        if not (math.isfinite(self.force_threshold_N) and self.force_threshold_N >= 0.0):
+            raise ValueError(f"force_threshold_N is {self.force_threshold_N}, expected >= 0")
+        if not 0.0 < self.rcond < 1.0:
+            raise ValueError(f"rcond is {self.rcond}, expected in (0, 1)")
+
+
+@dataclass(frozen=True)
+class TorqueContactResult:
+    """Forces and the test results per candidate (n = len(candidates)).
+
+    - ``forces_N`` (n, 3) N, in P: force each link applies to the object, ``(J^T)^+ tau``.
+    - ``in_cone`` (n,): angle between the force and the inward normal <= the friction angle.
+    - ``above_threshold`` (n,): ``|force| > force_threshold_N``.
+    - ``accepted`` (n,): both.
+    """
+
+    forces_N: F64
+    in_cone: B
+    above_threshold: B
+    accepted: B
+
+
+def contact_forces(cands: ContactCandidates, tau_Nm: ArrayLike, *, rcond: float = 1e-3) -> F64:
+    """``lambda = (J^T)^+ tau`` (n, 3) N: the forces the links apply to the object, in P.
+
+    All candidates' Jacobians are stacked into ``J`` (3n, nq); ``rcond`` cuts singular values below
+    ``rcond * max`` (a link with fewer than three joints above it, or two candidates on one finger,
+    leave directions the torques cannot see: those components come out as zero, the minimum-norm
+    solution).
+    """
+    tau = np.asarray(tau_Nm, dtype=float)
+    if tau.shape != (cands.nq,):
+        raise ValueError(f"tau_Nm has shape {tau.shape}, expected ({cands.nq},)")
+    if len(cands) == 0:
+        return np.zeros((0, 3))
+    J = cands.stacked_jacobian()
+    return (np.linalg.pinv(J.T, rcond=rcond) @ tau).reshape(-1, 3)
+
+
+def torque_contact_forces(
+    cands: ContactCandidates,
+    tau_Nm: ArrayLike,
+    *,
+    friction_angle_rad: float = math.radians(45.0),
+    force_threshold_N: float = 5.0,
+    rcond: float = 1e-3,
+) -> TorqueContactResult:
+    """Forces from the measured torques ``tau_Nm`` (nq,) and the friction-cone and threshold
+    tests of each candidate (see the module text for the signs)."""
+    forces = contact_forces(cands, tau_Nm, rcond=rcond)
+    mag = np.linalg.norm(forces, axis=1)
+    # Inward component >= |f| cos(angle) <=> angle to -normal <= friction angle; zero forces fail.
+    inward = -np.einsum("ij,ij->i", forces, cands.normal_P)
+    in_cone = (mag > 0.0) & (inward >= mag * math.cos(friction_angle_rad))
+    above = mag > force_threshold_N
+    return TorqueContactResult(forces, in_cone, above, in_cone & above)

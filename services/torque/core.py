@@ -1,0 +1,60 @@
+"""The torque service's pure core: which candidates the measured torques make contacts.
+
+No Zenoh here (the service wraps it); stateless. Sign conventions:
+:mod:`graspstate.common.estimation.torque` (``tau = J^T lambda``, lambda the force the link
+applies to the object; accepted when inside the friction cone around the inward normal and above
+the force threshold).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from graspstate.common import messages
+from graspstate.common.estimation.contacts import ContactCandidates
+from graspstate.common.estimation.torque import (
+    TorqueConfig,
+    TorqueContactResult,
+    torque_contact_forces,
+)
+from graspstate.common.models.hand import HandModel
+
+F64 = NDArray[np.float64]
+
+
+class TorqueCore:
+    """Torque contacts with the thresholds of ``config``."""
+
+    def __init__(self, config: TorqueConfig | None = None) -> None:
+        self.config = config or TorqueConfig()
+
+    def evaluate(self, cands: ContactCandidates, tau_Nm: ArrayLike) -> TorqueContactResult:
+        """Forces (n, 3) N and the per-candidate tests for the measured torques ``tau_Nm`` (nq,).
+
+        Raises ``ValueError`` when ``tau_Nm`` is not nq finite values.
+        """
+        tau = np.asarray(tau_Nm, dtype=float)
+        if tau.shape != (cands.nq,) or not np.all(np.isfinite(tau)):
+            raise ValueError(f"tau_Nm must be {cands.nq} finite values, got shape {tau.shape}")
+        c = self.config
+        return torque_contact_forces(cands, tau, friction_angle_rad=c.friction_angle_rad,
+                                     force_threshold_N=c.force_threshold_N, rcond=c.rcond)
+
+    def infer(self, cands: ContactCandidates, tau_Nm: ArrayLike) -> tuple[ContactCandidates, F64]:
+        """The accepted candidates and their forces (m, 3) N (force of the link on the object)."""
+        res = self.evaluate(cands, tau_Nm)
+        return cands.select(res.accepted), res.forces_N[res.accepted]
+
+    def to_message(self, accepted: ContactCandidates, forces_N: ArrayLike, hand: HandModel,
+                   stamp_ns: int, seq: int) -> messages.TorqueContacts:
+        """:class:`messages.TorqueContacts` of :meth:`infer`'s result (``force_N`` set)."""
+        return messages.TorqueContacts(stamp_ns=stamp_ns, seq=seq,
+                                       contacts=accepted.to_messages(hand, forces_N))
+
+    def infer_message(self, contact_set: messages.ContactSet, tau_Nm: ArrayLike,
+                      hand: HandModel, stamp_ns: int, seq: int) -> messages.TorqueContacts:
+        """Message in, message out: the torque contacts among a kinematics ``ContactSet``."""
+        cands = ContactCandidates.from_messages(contact_set.contacts, hand)
+        accepted, forces = self.infer(cands, tau_Nm)
+        return self.to_message(accepted, forces, hand, stamp_ns, seq)
