@@ -232,7 +232,9 @@ class HandModel:
         """
         if ws.X_PF is None:
             raise RuntimeError("point_jacobian before link_poses on this workspace")
-        J = pin.getFrameJacobian(self._model, ws.data, self._frame_list[link_index], _LWA)
+        # eigenpy returns a 6-vector for a one-joint model: keep the documented (6, nq) shape.
+        J = pin.getFrameJacobian(self._model, ws.data, self._frame_list[link_index],
+                                 _LWA).reshape(6, self.nq)
         rx, ry, rz = (np.asarray(p_P, dtype=float) - ws.X_PF[link_index, :3, 3]).tolist()
         # J_v - [r]x J_w: a 3x3 product is faster from Python than row-by-row arithmetic.
         S = np.array([[0.0, -rz, ry], [rz, 0.0, -rx], [-ry, rx, 0.0]])
