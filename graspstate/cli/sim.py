@@ -1,0 +1,93 @@
+"""``graspstate sim SCENARIO --out R.mcap``: simulate one of the paper's experiments.
+
+Writes what a hand driver and a camera would publish (joint states with bias and noise, torques,
+JPEG images with camera info, the scene's initial estimate) plus the simulator's ground truth, to
+an MCAP recording. A progress bar goes to stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+from graspstate.services.sim.scenarios import SCENARIO_NAMES
+
+_BAR = 30
+
+
+def _offset(text: str) -> tuple[float, float, float, float, float, float]:
+    """``DX,DY,DZ,RX,RY,RZ`` in mm and degrees -> metres and radians."""
+    parts = text.split(",")
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not six numbers DX,DY,DZ,RX,RY,RZ") from None
+    if len(values) != 6 or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"{text!r} is not six finite numbers DX,DY,DZ,RX,RY,RZ")
+    return (*(v * 1e-3 for v in values[:3]), *(math.radians(v) for v in values[3:]))
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(v) and v > 0.0):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a positive number")
+    return v
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenario", choices=SCENARIO_NAMES, help="which experiment")
+    parser.add_argument("--out", type=Path, required=True, help="MCAP file to write")
+    parser.add_argument("--duration", type=_positive, default=None,
+                        help="simulated seconds (default: the scenario's, 20 s)")
+    parser.add_argument("--seed", type=int, default=0, help="noise and bias seed (default 0)")
+    parser.add_argument("--joint-rate", type=_positive, default=200.0,
+                        help="joint state rate in Hz, a divisor of 1000 (default 200)")
+    parser.add_argument("--camera-rate", type=_positive, default=10.0,
+                        help="camera frame rate in Hz (default 10)")
+    parser.add_argument("--init-offset", type=_offset, default=None, metavar="DX,DY,DZ,RX,RY,RZ",
+                        help="initial-estimate error in the palm frame: translation (mm) and "
+                             "rotation vector (deg), applied to the true start pose; default: the "
+                             "experiment's (ketchup: 20 mm up; pen: 5 mm, 8 deg; others: none)")
+    parser.add_argument("--no-camera", action="store_true", help="no images (faster)")
+
+
+def _progress(done_s: float, total_s: float) -> None:
+    frac = min(max(done_s / total_s, 0.0), 1.0)
+    n = round(frac * _BAR)
+    sys.stderr.write(f"\r[{'#' * n}{'.' * (_BAR - n)}] {100 * frac:5.1f}% "
+                     f"{done_s:5.1f}/{total_s:.1f} s")
+    if frac >= 1.0:
+        sys.stderr.write("\n")
+    sys.stderr.flush()
+
+
+def run(args: argparse.Namespace) -> int:
+    # Imported here: MuJoCo and the models load only when a simulation actually runs.
+    from graspstate.services.sim import scenarios
+    from graspstate.services.sim.core import SimConfig
+    from graspstate.services.sim.driver import DriverConfig
+    from graspstate.services.sim.runner import run_to_recording
+
+    duration = args.duration or scenarios.get(args.scenario).duration_s
+    try:
+        config = SimConfig(duration_s=duration, seed=args.seed, camera=not args.no_camera,
+                           init_offset=args.init_offset,
+                           driver=DriverConfig(joint_rate_hz=args.joint_rate,
+                                               camera_rate_hz=args.camera_rate))
+        config.check()
+    except ValueError as exc:
+        print(f"graspstate sim: error: {exc}", file=sys.stderr)
+        return 2
+    if not args.out.parent.is_dir():
+        print(f"graspstate sim: error: folder {args.out.parent} does not exist", file=sys.stderr)
+        return 2
+    stats = run_to_recording(args.scenario, args.out, config, progress=_progress)
+    print(f"{args.out}: {stats.messages} messages, {stats.sim_s:.1f} s simulated in "
+          f"{stats.wall_s:.1f} s ({stats.real_time_factor:.2f}x real time), "
+          f"{stats.bytes / 1e6:.2f} MB")
+    return 0

@@ -1,0 +1,73 @@
+"""Run a scenario and write its messages to an MCAP recording (``graspstate sim`` does this).
+
+Keys written (namespace ``graspstate`` by default), with their message types:
+
+- ``scene/init`` (SceneInit): once, at the first stamp;
+- ``hand/joint_state`` (JointState): measured joints (bias + noise) and torques, at the joint rate;
+- ``camera/info`` (CameraInfo) and ``camera/image`` (Image, JPEG): at the camera rate, same stamp;
+- ``sim/ground_truth`` (GroundTruth): the object pose in P, true joints, biases, touching links.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from graspstate.common.log import get_logger
+from graspstate.common.messages import Message
+from graspstate.common.recording import RecordingWriter
+from graspstate.services.sim import scenarios
+from graspstate.services.sim.core import SimConfig, Simulation
+
+_LOG = get_logger("sim")
+
+Progress = Callable[[float, float], None]  # (simulated s, total s)
+# Called after each message is written, while the simulation state is that of the message.
+Observer = Callable[[Simulation, str, Message], None]
+
+
+@dataclass(frozen=True)
+class RunStats:
+    """What one run produced: message count, simulated and wall-clock seconds, file size."""
+
+    messages: int
+    sim_s: float
+    wall_s: float
+    bytes: int
+
+    @property
+    def real_time_factor(self) -> float:
+        """Simulated seconds per wall-clock second."""
+        return self.sim_s / self.wall_s if self.wall_s > 0.0 else float("inf")
+
+
+def run_to_recording(scenario_name: str, out: Path, config: SimConfig,
+                     progress: Progress | None = None, progress_every_s: float = 0.25,
+                     observer: Observer | None = None) -> RunStats:
+    """Simulate ``scenario_name`` with ``config`` and write every message to ``out`` (MCAP)."""
+    scenario = scenarios.get(scenario_name)
+    sim = Simulation(scenario, config)
+    t0 = time.perf_counter()
+    count = 0
+    next_report = 0
+    every_steps = max(1, round(progress_every_s * sim.n_steps / config.duration_s))
+    with RecordingWriter(out) as writer:
+        for key, msg in sim.messages():
+            writer.write(key, msg)
+            count += 1
+            if observer is not None:
+                observer(sim, key, msg)
+            if progress is not None and sim.step_index >= next_report:
+                next_report = sim.step_index + every_steps
+                if sim.step_index < sim.n_steps:  # the end is reported once, below
+                    progress(sim.time_s, config.duration_s)
+    if progress is not None:
+        progress(config.duration_s, config.duration_s)
+    wall = time.perf_counter() - t0
+    stats = RunStats(count, config.duration_s, wall, out.stat().st_size)
+    _LOG.info("%s: %d messages, %.1f s simulated in %.1f s (%.2fx real time), %.2f MB -> %s",
+              scenario_name, count, stats.sim_s, wall, stats.real_time_factor,
+              stats.bytes / 1e6, out)
+    return stats

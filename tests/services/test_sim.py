@@ -1,0 +1,319 @@
+"""The MuJoCo simulator of the five experiments: physics, driver output, camera conventions.
+
+Most checks read the shipped recordings (``recordings/*.mcap``, made by ``make recordings``) to
+save time; a few short fresh runs cover the code path itself (tags and camera conventions,
+determinism, the CLI, rates). Everything is the real simulator: MuJoCo, OSMesa, JPEG, MCAP.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from graspstate.cli import main as cli_main
+from graspstate.common import frames
+from graspstate.common.messages import CameraInfo, GroundTruth, Image, JointState, Pose, SceneInit
+from graspstate.common.models.objects import ObjectModel
+from graspstate.common.recording import RecordingReader
+from graspstate.services.sim import scenarios
+from graspstate.services.sim.core import SimConfig
+from graspstate.services.sim.driver import DriverConfig
+from graspstate.services.sim.runner import run_to_recording
+from graspstate.services.sim.tags import tag_image
+
+REPO = Path(__file__).resolve().parents[2]
+RECORDINGS = REPO / "recordings"
+pytestmark = pytest.mark.slow
+
+
+def pose_matrix(p: Pose) -> np.ndarray:
+    return frames.pose(frames.matrix_from_quat_wxyz(p.quat_wxyz), p.p_m)
+
+
+@dataclass
+class Run:
+    """The messages of one recording, by type, in time order."""
+
+    init: SceneInit
+    joints: list[JointState]
+    truth: list[GroundTruth]
+    images: list[Image]
+    infos: list[CameraInfo]
+
+    def t(self, msg) -> float:
+        return (msg.stamp_ns - self.init.stamp_ns) * 1e-9
+
+    def truth_between(self, t0: float, t1: float) -> list[GroundTruth]:
+        return [g for g in self.truth if t0 <= self.t(g) <= t1]
+
+
+def read_run(path: Path) -> Run:
+    by_type: dict[type, list] = {SceneInit: [], JointState: [], GroundTruth: [], Image: [],
+                                 CameraInfo: []}
+    with RecordingReader(path) as reader:
+        for m in reader.messages():
+            by_type[type(m.message)].append(m.message)
+    return Run(by_type[SceneInit][0], by_type[JointState], by_type[GroundTruth],
+               by_type[Image], by_type[CameraInfo])
+
+
+_RUNS: dict[str, Run] = {}
+
+
+def shipped(name: str) -> Run:
+    if name not in _RUNS:
+        path = RECORDINGS / f"{name}.mcap"
+        if not path.exists():
+            pytest.fail(f"{path} is missing: run `make recordings`")
+        _RUNS[name] = read_run(path)
+    return _RUNS[name]
+
+
+def rotation_deg(X_a: np.ndarray, X_b: np.ndarray) -> float:
+    return float(np.degrees(frames.pose_error(X_a, X_b)[1]))
+
+
+# ---------------------------------------------------------------------------------------------
+# The experiments' physics (shipped recordings)
+# ---------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", scenarios.SCENARIO_NAMES)
+def test_recording_is_complete_and_small(name: str) -> None:
+    path = RECORDINGS / f"{name}.mcap"
+    run = shipped(name)
+    duration = run.t(run.truth[-1])
+    assert 15.0 <= duration <= 30.0
+    assert path.stat().st_size <= 10e6
+    assert run.init.scenario == name and run.init.object_model == scenarios.get(name).object_name
+    assert run.init.hand_model == "common/models/hand/graspstate_hand.urdf"
+    assert (REPO / run.init.hand_model).exists()
+    rate = (len(run.joints) - 1) / (run.t(run.joints[-1]) - run.t(run.joints[0]))
+    assert rate == pytest.approx(200.0, rel=1e-3)
+    assert len(run.images) == len(run.infos) == pytest.approx(10 * duration, abs=2)
+
+
+@pytest.mark.parametrize("name", scenarios.SCENARIO_NAMES)
+def test_object_held_and_touched_while_grasped(name: str) -> None:
+    sc = scenarios.get(name)
+    run = shipped(name)
+    held = run.truth_between(sc.held_from_s, 1e9)
+    X0 = pose_matrix(held[0].X_PO)
+    # Never falls: the object stays within a few centimetres of where the grasp put it (in P).
+    drift_mm = max(np.linalg.norm(pose_matrix(g.X_PO)[:3, 3] - X0[:3, 3]) for g in held) * 1e3
+    assert drift_mm < 30.0, f"{name}: object moved {drift_mm:.0f} mm in the hand"
+    # MuJoCo reports hand-object contacts throughout the grasp, from at least two links.
+    touched = [len(g.contact_links) >= 2 for g in held]
+    assert np.mean(touched) > 0.95, f"{name}: {np.mean(touched):.0%} of samples with contacts"
+
+
+def test_ketchup_tilts_in_the_hand_and_starts_20mm_too_high() -> None:
+    sc, run = scenarios.get("ketchup"), shipped("ketchup")
+    X0 = pose_matrix(run.truth[0].X_PO)
+    tilt = max(rotation_deg(X0, pose_matrix(g.X_PO)) for g in run.truth)
+    assert tilt >= 5.0
+    dp_P = pose_matrix(run.init.X_PO_init)[:3, 3] - X0[:3, 3]
+    up_P = sc.X_WP[:3, :3].T @ np.array([0.0, 0.0, 0.020])
+    np.testing.assert_allclose(dp_P, up_P, atol=1e-6)
+
+
+def test_brush_turns_in_the_hand() -> None:
+    sc, run = scenarios.get("brush"), shipped("brush")
+    window = run.truth_between(*sc.windows["turn"])
+    poses = [pose_matrix(g.X_PO) for g in window]
+    turn = max(rotation_deg(poses[0], X) for X in poses)
+    assert turn >= 15.0
+    # Fingertip grasp: the distal links carry the object during the turn.
+    assert all(any(k.endswith("_distal") for k in g.contact_links) for g in window)
+
+
+def test_water_slides_on_the_table_before_the_grasp() -> None:
+    sc, run = scenarios.get("water"), shipped("water")
+    X0 = pose_matrix(run.truth[0].X_PO)
+    at_grasp = run.truth_between(0.0, sc.held_from_s)[-1]
+    slide_mm = np.linalg.norm(pose_matrix(at_grasp.X_PO)[:3, 3] - X0[:3, 3]) * 1e3
+    assert slide_mm >= 30.0
+    # Pushed, not lifted: it stays upright on the table while it slides (palm fixed, so the
+    # height of the object in P does not change: P's y axis is the world's vertical here).
+    pushed = run.truth_between(*sc.windows["push"])
+    heights = [pose_matrix(g.X_PO)[1, 3] for g in pushed]
+    assert np.ptp(heights) < 5e-3
+
+
+def test_pen_turns_back_and_forth_twice() -> None:
+    sc, run = scenarios.get("pen"), shipped("pen")
+    window = run.truth_between(*sc.windows["turn"])
+    # Heading of the pen's long axis (z_O) in the palm plane; the pen turns about z_P.
+    axis = np.array([pose_matrix(g.X_PO)[:3, 2] for g in window])
+    heading = np.degrees(np.unwrap(np.arctan2(axis[:, 0], axis[:, 1])))
+    # Count turning points with at least 5 deg of travel on either side (a zigzag filter).
+    reversals, extreme, direction = 0, heading[0], 0.0
+    for h in heading[1:]:
+        if direction == 0.0:
+            if abs(h - extreme) >= 5.0:
+                direction, extreme = float(np.sign(h - extreme)), h
+        elif (h - extreme) * direction > 0.0:
+            extreme = h
+        elif abs(h - extreme) >= 5.0:
+            direction, extreme, reversals = -direction, h, reversals + 1
+    assert reversals >= 3, f"{reversals} reversals, heading range {np.ptp(heading):.1f} deg"
+
+
+# ---------------------------------------------------------------------------------------------
+# Driver output (shipped recordings)
+# ---------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", ["ketchup", "pen"])
+def test_measured_joints_are_truth_plus_bias_plus_noise(name: str) -> None:
+    run = shipped(name)
+    truth = {g.stamp_ns: g for g in run.truth}
+    pairs = [(np.array(j.q_rad), truth[j.stamp_ns]) for j in run.joints if j.stamp_ns in truth]
+    assert len(pairs) > 1000
+    resid = np.array([q - np.array(g.q_true_rad) for q, g in pairs])
+    bias = np.array(pairs[0][1].bias_rad)
+    assert np.all(np.abs(bias) <= np.radians(3.0)) and np.ptp(bias) > np.radians(1.0)
+    np.testing.assert_allclose(resid.mean(axis=0), bias, atol=np.radians(0.02))
+    np.testing.assert_allclose(resid.std(axis=0), np.radians(0.1), rtol=0.15)
+    assert run.joints[0].names == run.init.joint_names
+    assert all(j.tau_Nm is not None and len(j.tau_Nm) == len(j.names) for j in run.joints[:10])
+
+
+def test_torques_respond_to_the_grasp() -> None:
+    sc, run = scenarios.get("ketchup"), shipped("ketchup")
+    tau = np.array([j.tau_Nm for j in run.joints])
+    t = np.array([run.t(j) for j in run.joints])
+    before = np.abs(tau[t < 0.9]).max(axis=0)
+    during = np.abs(tau[(t > sc.held_from_s) & (t < sc.held_from_s + 1.0)]).mean(axis=0)
+    assert before.max() < 0.1  # noise (0.02 N m) and free finger motion only
+    assert during.max() > 0.5  # fingers pressing at their torque limits
+
+
+def _tag_detections(run: Run, obj: ObjectModel, every: int = 1) -> tuple[int, int, list[float]]:
+    """(frames in which a tag faces the camera, of those frames the ones where a facing tag is
+    detected, the corner error (px, median of the four corners) of every detection)."""
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    detector = cv2.aruco.ArucoDetector(
+        cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11), params)
+    truth = {g.stamp_ns: g for g in run.truth}
+    infos = {c.stamp_ns: c for c in run.infos}
+    facing_frames = found_frames = 0
+    errors: list[float] = []
+    for img in run.images[::every]:
+        gt, info = truth.get(img.stamp_ns), infos[img.stamp_ns]
+        if gt is None:
+            continue
+        X_CO = frames.inverse(pose_matrix(info.X_PC)) @ pose_matrix(gt.X_PO)
+        K = np.array(info.K).reshape(3, 3)
+        grey = cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_GRAYSCALE)
+        corners, ids, _ = detector.detectMarkers(grey)
+        seen = {} if ids is None else {int(i): c.reshape(4, 2)
+                                       for i, c in zip(ids.ravel(), corners, strict=True)}
+        facing = found = False
+        for tag in obj.tags:
+            X_CT = X_CO @ tag.X_OT
+            to_tag = X_CT[:3, 3] / np.linalg.norm(X_CT[:3, 3])
+            # Facing: the printed face (normal -z_T) within 60 deg of the line of sight.
+            if -X_CT[:3, 2] @ -to_tag < np.cos(np.radians(60.0)):
+                continue
+            facing = True
+            if tag.tag_id not in seen:
+                continue
+            found = True
+            p_C = frames.transform_points(X_CO, tag.corners_O)
+            uv = (p_C @ K.T)[:, :2] / p_C[:, 2:]
+            # OpenCV's order (top-left, clockwise) reversed is libapriltag's (bottom-left, ccw).
+            # Median of the four: a fingertip next to one corner pulls that corner alone.
+            errors.append(float(np.median(np.linalg.norm(seen[tag.tag_id][::-1] - uv, axis=1))))
+        facing_frames += facing
+        found_frames += found
+    return facing_frames, found_frames, errors
+
+
+@pytest.mark.parametrize("name", ["ketchup", "brush", "water", "shampoo"])
+def test_tags_detected_where_they_project(name: str) -> None:
+    run = shipped(name)
+    facing, found, errors = _tag_detections(run, ObjectModel.load(run.init.object_model), 4)
+    assert facing > 0
+    assert found >= 0.5 * facing, f"{name}: tags found in {found} of {facing} frames"
+    assert np.median(errors) < 1.0 and max(errors) < 3.0, f"{name}: corner errors {errors}"
+
+
+# ---------------------------------------------------------------------------------------------
+# Fresh runs: camera conventions, determinism, CLI
+# ---------------------------------------------------------------------------------------------
+
+def test_tag_texture_is_the_printed_tag() -> None:
+    img = tag_image(7, px_per_cell=10)
+    assert img.shape == (100, 100)
+    assert np.all(img[:10] == 255) and np.all(img[10:20, 10:90] == 0)  # quiet zone, border
+    detector = cv2.aruco.ArucoDetector(
+        cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11))
+    _, ids, _ = detector.detectMarkers(cv2.copyMakeBorder(img, 20, 20, 20, 20,
+                                                          cv2.BORDER_CONSTANT, value=255))
+    assert ids is not None and ids.ravel().tolist() == [7]
+
+
+def test_fresh_run_projects_tags_through_camera_info(tmp_path: Path) -> None:
+    out = tmp_path / "k.mcap"
+    run_to_recording("ketchup", out, SimConfig(duration_s=0.5, seed=3,
+                                               driver=DriverConfig(camera_rate_hz=10.0)))
+    run = read_run(out)
+    facing, found, errors = _tag_detections(run, ObjectModel.load("ketchup"))
+    assert facing == found == len(run.images) == 6
+    assert max(errors) < 1.5
+
+
+def _messages(path: Path) -> list[tuple[str, int, bytes]]:
+    with RecordingReader(path) as reader:
+        return [(m.key, m.stamp_ns, m.data) for m in reader.messages(decode=False)]
+
+
+def test_same_seed_same_recording(tmp_path: Path) -> None:
+    paths = [tmp_path / f"{k}.mcap" for k in "abc"]
+    for path, seed in zip(paths, (5, 5, 6), strict=True):
+        run_to_recording("brush", path, SimConfig(duration_s=0.25, seed=seed,
+                                                  driver=DriverConfig(camera_rate_hz=20.0)))
+    a, b, c = (_messages(p) for p in paths)
+    assert len(a) > 50 and a == b
+    assert paths[0].read_bytes() == paths[1].read_bytes()
+    assert a != c
+
+
+def test_cli_writes_a_recording_at_1khz(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "pen.mcap"
+    rc = cli_main(["sim", "pen", "--out", str(out), "--duration", "0.3", "--no-camera",
+                   "--joint-rate", "1000", "--seed", "2", "--init-offset", "10,0,0,0,0,90"])
+    assert rc == 0
+    assert "[" in capsys.readouterr().err  # the progress bar
+    run = read_run(out)
+    assert not run.images and len(run.joints) == 301 and len(run.truth) == 31
+    X_true, X_init = pose_matrix(run.truth[0].X_PO), pose_matrix(run.init.X_PO_init)
+    np.testing.assert_allclose(X_init[:3, 3] - X_true[:3, 3], [0.010, 0.0, 0.0], atol=1e-9)
+    assert rotation_deg(X_true, X_init) == pytest.approx(90.0)
+    assert run.init.sigma_pos_m == pytest.approx(0.02)
+    assert run.init.sigma_rot_rad == pytest.approx(np.radians(5.0))
+
+
+@pytest.mark.parametrize("args", [
+    ["nosuch", "--out", "x.mcap"],
+    ["pen", "--out", "x.mcap", "--joint-rate", "300"],
+    ["pen", "--out", "x.mcap", "--duration", "-1"],
+    ["pen", "--out", "x.mcap", "--init-offset", "1,2,3"],
+    ["pen", "--out", "x.mcap", "--seed", "-4"],
+    ["pen", "--out", "/no/such/folder/x.mcap"],
+])
+def test_cli_rejects_bad_arguments(args: list[str], tmp_path: Path,
+                                   monkeypatch: pytest.MonkeyPatch,
+                                   capsys: pytest.CaptureFixture) -> None:
+    monkeypatch.chdir(tmp_path)
+    try:
+        rc = cli_main(["sim", *args])
+    except SystemExit as exc:  # argparse
+        rc = exc.code
+    assert rc == 2
+    assert "error" in capsys.readouterr().err
+    assert not (tmp_path / "x.mcap").exists()
