@@ -14,10 +14,11 @@ detected corners come out where the model's ``corners_O`` project.
 
 from __future__ import annotations
 
-import cv2
 import mujoco
 import numpy as np
 from numpy.typing import NDArray
+
+from graspstate.common.vision import apriltag
 
 TAG36H11_CELLS = 8  # black border included
 QUIET_CELLS = 1  # white cells each side
@@ -26,12 +27,13 @@ PX_PER_CELL = 16
 
 
 def tag_image(tag_id: int, px_per_cell: int = PX_PER_CELL) -> NDArray[np.uint8]:
-    """The printed tag36h11 ``tag_id`` with its white quiet zone: (10 k, 10 k) grey image."""
-    dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
-    marker = cv2.aruco.generateImageMarker(dictionary, int(tag_id),
-                                           TAG36H11_CELLS * px_per_cell, borderBits=1)
-    b = QUIET_CELLS * px_per_cell
-    return cv2.copyMakeBorder(marker, b, b, b, b, cv2.BORDER_CONSTANT, value=255)
+    """The printed tag36h11 ``tag_id`` with its white quiet zone: (10 k, 10 k) grey image.
+
+    Drawn by libapriltag itself: OpenCV 5.1's ``cv2.aruco`` APRILTAG_36h11 markers are the
+    official images turned by 180 degrees, which would put the detected corners two places round
+    from the model's ``corners_O``.
+    """
+    return apriltag.tag_image(int(tag_id), px_per_cell=px_per_cell)
 
 
 def _quad_in(X_OT: NDArray[np.float64], edge_m: float) -> NDArray[np.float64]:

@@ -19,6 +19,7 @@ from graspstate.common import frames
 from graspstate.common.messages import CameraInfo, GroundTruth, Image, JointState, Pose, SceneInit
 from graspstate.common.models.objects import ObjectModel
 from graspstate.common.recording import RecordingReader
+from graspstate.common.vision import apriltag
 from graspstate.services.sim import scenarios
 from graspstate.services.sim.core import SimConfig
 from graspstate.services.sim.driver import DriverConfig
@@ -191,45 +192,50 @@ def test_torques_respond_to_the_grasp() -> None:
     assert during.max() > 0.5  # fingers pressing at their torque limits
 
 
+def _texture_turns(tag_id: int) -> int:
+    """Quarter turns (counter-clockwise as displayed) from the printed tag (libapriltag's own
+    image) to the simulator's texture: 0 when the texture is the printed tag. A detected corner
+    i is then where the model's corner (i + turns) % 4 projects."""
+    texture, printed = tag_image(tag_id, px_per_cell=1), apriltag.tag_image(tag_id)
+    return next(k for k in range(4) if np.array_equal(np.rot90(printed, k), texture))
+
+
 def _tag_detections(run: Run, obj: ObjectModel, every: int = 1) -> tuple[int, int, list[float]]:
     """(frames in which a tag faces the camera, of those frames the ones where a facing tag is
     detected, the corner error (px, median of the four corners) of every detection)."""
-    params = cv2.aruco.DetectorParameters()
-    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-    detector = cv2.aruco.ArucoDetector(
-        cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11), params)
     truth = {g.stamp_ns: g for g in run.truth}
     infos = {c.stamp_ns: c for c in run.infos}
     facing_frames = found_frames = 0
     errors: list[float] = []
-    for img in run.images[::every]:
-        gt, info = truth.get(img.stamp_ns), infos[img.stamp_ns]
-        if gt is None:
-            continue
-        X_CO = frames.inverse(pose_matrix(info.X_PC)) @ pose_matrix(gt.X_PO)
-        K = np.array(info.K).reshape(3, 3)
-        grey = cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_GRAYSCALE)
-        corners, ids, _ = detector.detectMarkers(grey)
-        seen = {} if ids is None else {int(i): c.reshape(4, 2)
-                                       for i, c in zip(ids.ravel(), corners, strict=True)}
-        facing = found = False
-        for tag in obj.tags:
-            X_CT = X_CO @ tag.X_OT
-            to_tag = X_CT[:3, 3] / np.linalg.norm(X_CT[:3, 3])
-            # Facing: the printed face (normal -z_T) within 60 deg of the line of sight.
-            if -X_CT[:3, 2] @ -to_tag < np.cos(np.radians(60.0)):
+    with apriltag.AprilTagDetector() as detector:
+        for img in run.images[::every]:
+            gt, info = truth.get(img.stamp_ns), infos[img.stamp_ns]
+            if gt is None:
                 continue
-            facing = True
-            if tag.tag_id not in seen:
-                continue
-            found = True
-            p_C = frames.transform_points(X_CO, tag.corners_O)
-            uv = (p_C @ K.T)[:, :2] / p_C[:, 2:]
-            # OpenCV's order (top-left, clockwise) reversed is libapriltag's (bottom-left, ccw).
-            # Median of the four: a fingertip next to one corner pulls that corner alone.
-            errors.append(float(np.median(np.linalg.norm(seen[tag.tag_id][::-1] - uv, axis=1))))
-        facing_frames += facing
-        found_frames += found
+            X_CO = frames.inverse(pose_matrix(info.X_PC)) @ pose_matrix(gt.X_PO)
+            K = np.array(info.K).reshape(3, 3)
+            grey = cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_GRAYSCALE)
+            seen = {d.tag_id: d.corners_px for d in detector.detect(grey)}
+            facing = found = False
+            for tag in obj.tags:
+                X_CT = X_CO @ tag.X_OT
+                to_tag = X_CT[:3, 3] / np.linalg.norm(X_CT[:3, 3])
+                # Facing: the printed face (normal -z_T) within 60 deg of the line of sight.
+                if -X_CT[:3, 2] @ -to_tag < np.cos(np.radians(60.0)):
+                    continue
+                facing = True
+                if tag.tag_id not in seen:
+                    continue
+                found = True
+                p_C = frames.transform_points(X_CO, tag.corners_O)
+                uv = (p_C @ K.T)[:, :2] / p_C[:, 2:]
+                # libapriltag's order is the model's (corners_O) for the printed tag; a turned
+                # texture turns it (test_tag_texture_is_not_turned checks there is none).
+                uv = np.roll(uv, -_texture_turns(tag.tag_id), axis=0)
+                # Median of the four: a fingertip next to one corner pulls that corner alone.
+                errors.append(float(np.median(np.linalg.norm(seen[tag.tag_id] - uv, axis=1))))
+            facing_frames += facing
+            found_frames += found
     return facing_frames, found_frames, errors
 
 
@@ -239,7 +245,8 @@ def test_tags_detected_where_they_project(name: str) -> None:
     facing, found, errors = _tag_detections(run, ObjectModel.load(run.init.object_model), 4)
     assert facing > 0
     assert found >= 0.5 * facing, f"{name}: tags found in {found} of {facing} frames"
-    assert np.median(errors) < 1.0 and max(errors) < 3.0, f"{name}: corner errors {errors}"
+    # libapriltag measures 0.26-0.37 px median, 0.49 px at most (cv2.aruco: 0.42-0.86, 1.34).
+    assert np.median(errors) < 0.6 and max(errors) < 1.5, f"{name}: corner errors {errors}"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -250,11 +257,18 @@ def test_tag_texture_is_the_printed_tag() -> None:
     img = tag_image(7, px_per_cell=10)
     assert img.shape == (100, 100)
     assert np.all(img[:10] == 255) and np.all(img[10:20, 10:90] == 0)  # quiet zone, border
-    detector = cv2.aruco.ArucoDetector(
-        cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11))
-    _, ids, _ = detector.detectMarkers(cv2.copyMakeBorder(img, 20, 20, 20, 20,
-                                                          cv2.BORDER_CONSTANT, value=255))
-    assert ids is not None and ids.ravel().tolist() == [7]
+    with apriltag.AprilTagDetector() as detector:
+        dets = detector.detect(cv2.copyMakeBorder(img, 20, 20, 20, 20, cv2.BORDER_CONSTANT,
+                                                  value=255))
+    assert [d.tag_id for d in dets] == [7] and dets[0].hamming == 0
+
+
+def test_tag_texture_is_not_turned() -> None:
+    # The printed tag itself, not a turned copy: libapriltag's corner order relies on it.
+    for tag_id in (0, 1, 7):
+        assert _texture_turns(tag_id) == 0
+        np.testing.assert_array_equal(tag_image(tag_id, px_per_cell=10),
+                                      apriltag.tag_image(tag_id, px_per_cell=10))
 
 
 def test_fresh_run_projects_tags_through_camera_info(tmp_path: Path) -> None:
@@ -264,7 +278,7 @@ def test_fresh_run_projects_tags_through_camera_info(tmp_path: Path) -> None:
     run = read_run(out)
     facing, found, errors = _tag_detections(run, ObjectModel.load("ketchup"))
     assert facing == found == len(run.images) == 6
-    assert max(errors) < 1.5
+    assert max(errors) < 0.8  # 0.33 px measured with libapriltag
 
 
 def _messages(path: Path) -> list[tuple[str, int, bytes]]:
