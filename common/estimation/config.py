@@ -1,0 +1,168 @@
+"""Parameters of the grasp-state EKF, each with its meaning, unit and default beside it.
+
+One frozen :class:`EkfConfig` is shared by the pure filter math (:mod:`.ekf`) and the stepping
+estimator (:mod:`.estimator`); a service or a parameter file overrides single keys through
+:meth:`EkfConfig.from_mapping`.
+
+Noise figures are standard deviations; the filter squares them. "Per sqrt(s)" is a random walk:
+over ``dt`` seconds the variance grows by ``sigma**2 * dt``, whatever the step rate.
+
+How the defaults were chosen: ``graspstate eval`` on the five shipped simulated recordings
+(20 s each, joints at 200 Hz), mean terminal position / orientation error over the five,
+``joints`` | ``joints+torque`` (``rigid``: 21.0 mm / 22.0 deg):
+
+========================================================  ===================  ===================
+configuration                                             joints               joints+torque
+========================================================  ===================  ===================
+defaults (FULL, sigma_tangent 5 mm, 25 Hz, 1 iteration)   7.1 mm / 11.2 deg    9.2 mm / 10.3 deg
+measurement NORMAL (normal rows only)                     20.9 mm / 16.9 deg   16.2 mm / 19.6 deg
+FULL, isotropic (sigma_tangent = sigma_contact)           11.5 mm / 18.3 deg   12.4 mm / 20.6 deg
+iterations 2 (contacts re-run once more per step)         10.2 mm / 11.0 deg    7.2 mm /  9.0 deg
+update_rate_hz 10                                         7.0 mm / 13.4 deg    6.6 mm / 12.0 deg
+update_rate_hz 50                                         9.4 mm / 12.5 deg   10.2 mm / 14.5 deg
+every joint state (200 Hz)                                11.7 mm / 16.1 deg   13.7 mm / 21.0 deg
+========================================================  ===================  ===================
+
+Most of the orientation error is about the objects' symmetry axes, which the fingers do not
+observe. The second iteration does not measurably help (better in one mode, worse in the other)
+and doubles the GJK time; fusing faster than ~25 Hz makes things worse (the same constraint is
+applied as if independent, more often), and 25 Hz keeps offline replay above 30x real time.
+"""
+
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+
+class MeasurementModel(enum.Enum):
+    """How a contact constrains the state (Pfanne et al., Eq. 9 and 16).
+
+    ``FULL``: three rows per contact, ``h = c_f - c_o`` (the paper's form), in the contact frame
+    (normal, two tangents). The tangential rows treat ``c_o`` and ``c_f`` as material points that
+    must stay together (no sliding), which is not what GJK returns when the state changes (the
+    nearest points slide): with their own, larger noise ``sigma_tangent_m`` they act as a soft
+    no-slip prior. ``sigma_tangent_m = sigma_contact_m`` is the paper's isotropic form.
+    ``NORMAL``: one row per contact, ``h = n^T (c_f - c_o)`` = the signed distance, whose gradient
+    ``n^T (-A, -J)`` is exact for smooth convex pieces: the smooth part of the constraint only.
+    """
+
+    FULL = "full"
+    NORMAL = "normal"
+
+
+@dataclass(frozen=True, slots=True)
+class EkfConfig:
+    """Every tunable of the EKF and of the estimator that steps it (SI units)."""
+
+    # --- process noise Q (random walks, per sqrt(second)) ---------------------------------------
+    sigma_pos_rw_m: float = 0.004  # object position random walk (m / sqrt(s))
+    sigma_rot_rw_rad: float = math.radians(2.0)  # object orientation random walk (rad / sqrt(s))
+    sigma_bias_rw_rad: float = math.radians(0.05)  # joint-bias random walk (rad / sqrt(s))
+    # Prediction noise proportional to the predicted motion: std of each pose component grows by
+    # this fraction of the predicted displacement of that step (rolling/slipping contacts make the
+    # rigid-contact prediction of Eq. 7 wrong in proportion to the motion).
+    motion_noise_frac: float = 0.1
+
+    # --- contact measurement (Eq. 9-19) -------------------------------------------------------
+    measurement: MeasurementModel = MeasurementModel.FULL  # see MeasurementModel
+    sigma_contact_m: float = 0.0005  # std of the "perfect" measurement c_f - c_o = 0 (m)
+    sigma_tangent_m: float = 0.005  # FULL only: std of its tangential rows (m, >= the normal)
+    # std for torque contacts that do not penetrate the estimate (d >= 0): a torque contact is
+    # inferred, not seen, and a false one must not pull hard (m)
+    sigma_torque_contact_m: float = 0.0005
+    # Mahalanobis gate per contact: a contact whose normalised innovation squared (summed over
+    # its rows) exceeds this is left out of the update ("absurd" innovations only).
+    gate_nis: float = 400.0
+    # The gate of torque contacts that do not penetrate: tighter, as ignoring a false inferred
+    # contact is harmless while a penetration must be resolved whatever it takes
+    torque_gate_nis: float = 9.0
+    iterations: int = 1  # update iterations, contacts re-run at the updated state (IEKF); >= 1
+    eig_floor: float = 1e-12  # smallest eigenvalue kept in P (variance units: m^2, rad^2)
+    # Tikhonov damping of G^+ (m^2): twist directions whose singular value is below ~1 cm (a
+    # rotation about a near line of contacts) are damped out instead of amplified
+    pinv_damping: float = 1e-4
+
+    # --- contact detection -------------------------------------------------------------------
+    max_distance_m: float = 0.01  # candidate pairs within this distance are returned by GJK
+    friction_angle_rad: float = math.radians(45.0)  # torque contacts: half-angle of the cone
+    force_threshold_N: float = 5.0  # torque contacts: smallest accepted contact force (N)
+    # The torque stage sees the penetrating candidates and only the nearest other one per
+    # kinematic chain (finger); False: every candidate (the paper's form).
+    torque_nearest_per_chain: bool = True
+    # Prediction (Eq. 7) uses the contacts the mode allows, penetrating deeper than this (m) for
+    # kinematic ones (a grazing contact barely drives the object).
+    predict_min_penetration_m: float = 0.0
+    # Driving contacts on fewer kinematic chains (fingers; the links no joint moves count as one)
+    # than this: no motion is predicted (one finger touching the object does not hold it; it
+    # slides or pushes, and Eq. 7 would drag the object along).
+    predict_min_chains: int = 2
+    # No motion is predicted when the rigid fit leaves more than this fraction of the contact
+    # velocities unexplained (|A xi - J q_dot| / |J q_dot|): squeezing fingers move no object.
+    predict_max_residual: float = 0.5
+
+    # --- stepping ----------------------------------------------------------------------------
+    update_rate_hz: float | None = 25.0  # fusion rate (Hz); None = every joint state
+    history_s: float = 2.0  # how long state snapshots are kept for rollback (s)
+
+    def __post_init__(self) -> None:
+        positive = ("sigma_pos_rw_m", "sigma_rot_rw_rad", "sigma_contact_m", "sigma_tangent_m",
+                    "sigma_torque_contact_m", "gate_nis", "torque_gate_nis",
+                    "max_distance_m", "history_s")
+        for name in positive:
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"EkfConfig.{name} is {value}, expected a finite number > 0")
+        for name in ("sigma_bias_rw_rad", "motion_noise_frac", "eig_floor", "pinv_damping",
+                     "predict_max_residual",
+                     "force_threshold_N"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"EkfConfig.{name} is {value}, expected a finite number >= 0")
+        if not 0.0 < self.friction_angle_rad < math.pi / 2:
+            raise ValueError(f"EkfConfig.friction_angle_rad is {self.friction_angle_rad}, "
+                             "expected in (0, pi/2)")
+        if self.predict_min_chains < 1:
+            raise ValueError(f"EkfConfig.predict_min_chains is {self.predict_min_chains}, "
+                             "expected >= 1")
+        if self.iterations < 1:
+            raise ValueError(f"EkfConfig.iterations is {self.iterations}, expected >= 1")
+        if self.update_rate_hz is not None and not self.update_rate_hz > 0.0:
+            raise ValueError(f"EkfConfig.update_rate_hz is {self.update_rate_hz}, expected > 0")
+        if not isinstance(self.measurement, MeasurementModel):
+            raise ValueError(f"EkfConfig.measurement is {self.measurement!r}, expected one of "
+                             f"{[m.value for m in MeasurementModel]}")
+
+    @property
+    def update_period_ns(self) -> int:
+        """Smallest time between two fusion steps (ns); 0 = every joint state."""
+        return 0 if self.update_rate_hz is None else round(1e9 / self.update_rate_hz)
+
+    def replace(self, **changes: Any) -> EkfConfig:
+        """A copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any]) -> EkfConfig:
+        """From a parameter file's mapping; unknown keys raise ``ValueError`` naming them."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - names)
+        if unknown:
+            raise ValueError(f"unknown EKF parameters {unknown}; known: {sorted(names)}")
+        kwargs = dict(values)
+        if "measurement" in kwargs and not isinstance(kwargs["measurement"], MeasurementModel):
+            kwargs["measurement"] = MeasurementModel(kwargs["measurement"])
+        for f in dataclasses.fields(cls):
+            # numbers written as text ("1e-6" is a string to YAML 1.1) become numbers
+            if isinstance(kwargs.get(f.name), str) and isinstance(f.default, float | int):
+                try:
+                    kwargs[f.name] = type(f.default)(kwargs[f.name])
+                except ValueError:
+                    raise ValueError(f"EKF parameter {f.name}: {kwargs[f.name]!r} is not a "
+                                     f"{type(f.default).__name__}") from None
+        return cls(**kwargs)

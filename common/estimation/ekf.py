@@ -1,0 +1,364 @@
+"""The grasp-state EKF of Pfanne et al. (RA-L 2018), Section III-A/B: pure functional math.
+
+State and error state
+---------------------
+``y = (X_PO, b)``: the object pose in the palm frame P (4x4) and one bias per joint (rad, m).
+The filter's error state is ``delta = (dp, dtheta, db)`` (6 + m): ``p = p_ref + dp``,
+``R = Exp(dtheta) @ R_ref`` (a rotation vector on the left, expressed in P; see
+:func:`graspstate.common.frames.retract`), ``b = b_ref + db``. Why not the paper's Euler angles:
+no singularity at +-90 deg pitch, and the paper's ``W`` (Eq. 7, 17) becomes the identity, because
+an object twist ``(v, omega)`` in P (``v`` of the object origin) integrates directly into ``delta``.
+
+Joint bias sign
+---------------
+The encoders read ``q_meas = q_true + b + noise`` (as the simulator makes them), so the corrected
+joints are ``q = q_meas - b`` and ``d c_f / d b = -J``. The paper's ``+J`` in Eq. 18/19 is the same
+model with the opposite sign of the bias.
+
+Steps
+-----
+- :func:`predict` (Eq. 4-8): object twist ``xi = G^+ J q_dot`` with ``A = G^T`` from
+  :func:`~graspstate.common.estimation.contacts.grasp_matrix_rows` (contacts move with the
+  fingers, least squares), applied by ``retract`` over ``dt``. ``F = I``: the exact first-order
+  ``F`` differs from I by terms of order ``|xi| dt`` (the rotation of ``dtheta`` by ``omega dt`` and
+  the change of ``G^+ J`` with the state), about 1e-3 per step here and swamped by ``Q``.
+  ``P = P + Q dt`` (+ noise proportional to the predicted motion). The damped pseudo-inverse
+  ignores twist directions the contacts barely constrain, and a contact motion no rigid motion
+  explains (squeezing) moves nothing.
+- :func:`update` (Eq. 9-19): perfect measurements ``z = 0 = h(y)`` per contact used,
+  ``h = c_f - c_o`` (``FULL``, 3 rows, ``H = -(A, J)`` with ``A`` rows ``[I, -[c_o - p]x]`` =
+  d c_o / d delta) or its normal component ``h = n^T (c_f - c_o) = d`` (``NORMAL``, 1 row,
+  ``H = -n^T (A, J)``), see :class:`~graspstate.common.estimation.config.MeasurementModel`; the
+  ``FULL`` rows are expressed in the contact frame (normal, tangents) so that the tangential
+  rows carry their own noise. Numbered steps in the code: (1) innovation, (2) gate, (3) gain,
+  (4) correct, (5) Joseph form and eigenvalue floor. The update is iterable (IEKF): pass the
+  contacts re-run at an iterate and the original prior.
+
+:class:`EkfState` snapshots are immutable (read-only arrays), so a history of them can be rolled
+back to without copies.
+"""
+
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.linalg import lapack
+
+from graspstate.common import frames as fr
+from graspstate.common.estimation.config import EkfConfig, MeasurementModel
+from graspstate.common.estimation.contacts import grasp_matrix_rows
+
+F64 = NDArray[np.float64]
+
+
+class ContactsLike(Protocol):
+    """What the EKF reads from a set of n contact candidates (all in P, SI units)."""
+
+    c_o_P: F64  # (n, 3) nearest point on the object
+    c_f_P: F64  # (n, 3) nearest point on the link
+    normal_P: F64  # (n, 3) unit normal, object -> link
+    distance_m: F64  # (n,) signed distance, < 0 penetration
+    J: F64  # (n, 3, m) d c_f / d q, in P
+
+
+def _add_diag(M: F64, values: F64 | float) -> None:
+    """``M[i, i] += values[i]`` in place (a strided view of the diagonal: no index arrays)."""
+    M.reshape(-1)[:: M.shape[0] + 1] += values
+
+
+def _cross(a: F64, b: F64) -> F64:
+    """Row-wise cross product of (n, 3) arrays (np.cross costs ~10x more on small inputs)."""
+    out = np.empty_like(a)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
+
+
+def _spd_solve(S: F64, B: F64) -> F64:
+    """``S^-1 B`` for a symmetric positive definite ``S`` (Cholesky, LAPACK ``dposv``).
+
+    LAPACK directly: ``np.linalg.solve`` costs ~3x more on these small matrices. A matrix that is
+    not numerically positive definite falls back to a general solve.
+    """
+    _, x, info = lapack.dposv(S, B)
+    if info != 0:
+        return np.linalg.solve(S, B)
+    return x
+
+
+def _frozen(a: ArrayLike, shape: tuple[int, ...], name: str) -> F64:
+    out = np.array(a, dtype=float)  # always a private copy
+    if out.shape != shape:
+        raise ValueError(f"EkfState.{name} has shape {out.shape}, expected {shape}")
+    out.setflags(write=False)
+    return out
+
+
+@dataclass(frozen=True, slots=True)
+class EkfState:
+    """One snapshot of the filter: sensor time, object pose in P, joint biases and covariance.
+
+    ``X_PO`` (4, 4); ``bias_rad`` (m,) with ``q = q_meas - bias``; ``P`` (6+m, 6+m) the covariance
+    of ``delta = (dp [m], dtheta [rad], db [rad])``. Arrays are private read-only copies.
+    """
+
+    stamp_ns: int
+    X_PO: F64
+    bias_rad: F64
+    P: F64
+
+    def __post_init__(self) -> None:
+        bias = np.asarray(self.bias_rad, dtype=float).ravel()
+        m = bias.shape[0]
+        object.__setattr__(self, "X_PO", _frozen(self.X_PO, (4, 4), "X_PO"))
+        object.__setattr__(self, "bias_rad", _frozen(bias, (m,), "bias_rad"))
+        object.__setattr__(self, "P", _frozen(self.P, (6 + m, 6 + m), "P"))
+
+    @property
+    def m(self) -> int:
+        """Number of joints."""
+        return self.bias_rad.shape[0]
+
+    @property
+    def pose_covariance(self) -> F64:
+        """(6, 6) covariance of ``(dp, dtheta)`` (m^2, rad^2)."""
+        return self.P[:6, :6]
+
+    @property
+    def bias_std_rad(self) -> F64:
+        """(m,) standard deviations of the joint biases (rad)."""
+        return np.sqrt(np.diag(self.P)[6:])
+
+
+def initial_state(stamp_ns: int, X_PO: ArrayLike, m: int, sigma_pos_m: float,
+                  sigma_rot_rad: float, sigma_bias_rad: float,
+                  bias_rad: ArrayLike | None = None) -> EkfState:
+    """Initial snapshot ``y_0, P_0``: diagonal covariance, biases zero unless given."""
+    var = np.concatenate([np.full(3, sigma_pos_m**2), np.full(3, sigma_rot_rad**2),
+                          np.full(m, sigma_bias_rad**2)])
+    bias = np.zeros(m) if bias_rad is None else np.asarray(bias_rad, dtype=float)
+    return EkfState(int(stamp_ns), np.asarray(X_PO, dtype=float), bias, np.diag(var))
+
+
+def process_noise_diag(m: int, config: EkfConfig) -> F64:
+    """Diagonal of ``Q`` per second (6+m,): pose and bias random walks."""
+    return np.concatenate([np.full(3, config.sigma_pos_rw_m**2),
+                           np.full(3, config.sigma_rot_rw_rad**2),
+                           np.full(m, config.sigma_bias_rw_rad**2)])
+
+
+class TwistFit(NamedTuple):
+    """The least-squares object twist and how well a rigid motion explains the contacts."""
+
+    xi: F64  # (6,) (v of the object origin, omega), in P
+    rel_residual: float  # |A xi - u| / |u| (0: rigid, ~1: no rigid motion fits; 0 if u = 0)
+
+
+def fit_object_twist(cands: ContactsLike, p_PO: F64, q_dot_rad_s: F64,
+                     damping: float) -> TwistFit:
+    """Least-squares object twist ``xi = (v, omega)`` (6,) in P from the finger velocities (Eq. 7).
+
+    ``v`` is the velocity of the object origin ``p_PO``. Solves ``A xi = J q_dot`` with the damped
+    normal equations ``(A^T A + damping I) xi = A^T J q_dot``: the Moore-Penrose solution in every
+    direction whose singular value is well above ``sqrt(damping)`` (m), zero in the others (one
+    contact leaves 3 directions free, two contacts leave the rotation about their line).
+    """
+    A = grasp_matrix_rows(cands.c_o_P, p_PO)  # (3n, 6), A = G^T
+    u = np.einsum("nij,j->ni", cands.J, q_dot_rad_s).reshape(-1)  # contact velocities (3n,)
+    AtA = A.T @ A
+    _add_diag(AtA, damping)
+    xi = _spd_solve(AtA, A.T @ u)
+    norm_u = float(np.sqrt(u @ u))
+    res = A @ xi - u
+    return TwistFit(xi, float(np.sqrt(res @ res)) / norm_u if norm_u > 0.0 else 0.0)
+
+
+def object_twist(cands: ContactsLike, p_PO: F64, q_dot_rad_s: F64, damping: float) -> F64:
+    """The twist of :func:`fit_object_twist` alone (6,)."""
+    return fit_object_twist(cands, p_PO, q_dot_rad_s, damping).xi
+
+
+def predict(state: EkfState, q_dot_rad_s: ArrayLike, dt_s: float, cands: ContactsLike | None,
+            config: EkfConfig) -> EkfState:
+    """Prediction (Eq. 4-8): move the object with the contacts, grow ``P`` by ``Q dt``.
+
+    ``q_dot_rad_s`` (m,) joint velocities (the bias is constant, so measured rates are true
+    rates); ``dt_s`` > 0 the time to the new stamp; ``cands`` the contacts assumed fixed on both
+    bodies (None or empty: the pose is unchanged). When no rigid motion explains the contact
+    velocities (relative residual above ``config.predict_max_residual``, e.g. fingers squeezing
+    the object from opposite sides) the object is not moved: the least-squares twist of such a
+    motion is an artefact of the contact layout (spurious rotations). The new stamp is
+    ``stamp_ns + dt``.
+    """
+    if not dt_s > 0.0:
+        raise ValueError(f"predict: dt_s is {dt_s}, expected > 0")
+    q_dot = np.asarray(q_dot_rad_s, dtype=float)
+    X = state.X_PO
+    var = process_noise_diag(state.m, config) * dt_s
+    if cands is not None and len(cands.distance_m) > 0:
+        fit = fit_object_twist(cands, X[:3, 3], q_dot, config.pinv_damping)
+        if fit.rel_residual <= config.predict_max_residual:
+            delta = fit.xi * dt_s
+            X = fr.retract(X, delta)
+            var[:6] += (config.motion_noise_frac * delta) ** 2
+    P = state.P.copy()
+    _add_diag(P, var)
+    return EkfState(state.stamp_ns + round(dt_s * 1e9), X, state.bias_rad, P)
+
+
+class Measurement(NamedTuple):
+    """Contact rows at one linearisation point: ``h`` (r,), ``H`` (r, 6+m), rows per contact."""
+
+    h: F64
+    H: F64
+    rows_per_contact: int
+
+
+def contact_frames(normals: F64) -> F64:
+    """Per contact the rows ``(n, t1, t2)`` (k, 3, 3): the unit normal and two unit tangents.
+
+    Branch-free orthonormal basis of Duff et al. (JCGT 2017), vectorised (no norms, no argmin).
+    """
+    nrm = np.asarray(normals, dtype=float)
+    x, y, z = nrm[:, 0], nrm[:, 1], nrm[:, 2]
+    sign = np.copysign(1.0, z)
+    a = -1.0 / (sign + z)
+    b = x * y * a
+    out = np.empty((len(nrm), 3, 3))
+    out[:, 0] = nrm
+    out[:, 1, 0], out[:, 1, 1], out[:, 1, 2] = 1.0 + sign * x * x * a, sign * b, -sign * x
+    out[:, 2, 0], out[:, 2, 1], out[:, 2, 2] = b, sign + y * y * a, -y
+    return out
+
+
+def contact_measurement(cands: ContactsLike, p_PO: F64, model: MeasurementModel) -> Measurement:
+    """``h(y)`` and ``H = dh/d delta`` of the contacts (Eq. 16-19, bias sign as in the module).
+
+    ``NORMAL``: ``h_i = d_i``, ``H_i = -[n_i, (c_o,i - p) x n_i, n_i^T J_i]``, which is
+    ``-n_i^T (A_i, J_i)`` written without forming ``A``. ``FULL``: ``h_i = c_f,i - c_o,i`` and
+    ``H_i = -(A_i, J_i)``, both expressed in the contact frame :func:`contact_frames` (rows
+    normal, tangent, tangent) so that the tangential rows can carry their own noise.
+    """
+    n = len(cands.distance_m)
+    J = cands.J
+    m = J.shape[2]
+    if model is MeasurementModel.NORMAL:
+        nrm = cands.normal_P
+        H = np.empty((n, 6 + m))
+        H[:, :3] = -nrm
+        H[:, 3:6] = _cross(nrm, cands.c_o_P - p_PO)  # -(r x n) = n x r
+        H[:, 6:] = -np.einsum("ni,nij->nj", nrm, J)
+        return Measurement(np.asarray(cands.distance_m, dtype=float), H, 1)
+    T = contact_frames(cands.normal_P)  # (n, 3, 3)
+    H_P = np.empty((n, 3, 6 + m))
+    H_P[:, :, :6] = -grasp_matrix_rows(cands.c_o_P, p_PO).reshape(n, 3, 6)
+    H_P[:, :, 6:] = -J
+    H = np.einsum("nij,njk->nik", T, H_P).reshape(3 * n, 6 + m)
+    h = np.einsum("nij,nj->ni", T, cands.c_f_P - cands.c_o_P).reshape(-1)
+    return Measurement(h, H, 3)
+
+
+class UpdateResult(NamedTuple):
+    """The corrected snapshot and what the update did."""
+
+    state: EkfState
+    used: NDArray[np.bool_]  # (n,) contacts that passed the gate
+    nis: F64  # (n,) normalised innovation squared per contact (before gating)
+
+
+def _floor_eigenvalues(P: F64, floor: float) -> F64:
+    """Symmetric ``P`` with every eigenvalue at least ``floor`` (a no-op when already so)."""
+    P = 0.5 * (P + P.T)
+    shifted = P.copy()
+    _add_diag(shifted, -floor)
+    # Cholesky of P - floor I succeeds iff min eig > floor: the cheap common case.
+    if lapack.dpotrf(shifted)[1] == 0:
+        return P
+    w, V = np.linalg.eigh(P)
+    P = (V * np.maximum(w, floor)) @ V.T
+    return 0.5 * (P + P.T)
+
+
+def _delta(a: EkfState, b: EkfState) -> F64:
+    """``b ⊖ a``: the error state taking ``a`` to ``b`` (6+m,)."""
+    return np.concatenate([fr.local_delta(a.X_PO, b.X_PO), b.bias_rad - a.bias_rad])
+
+
+def apply_delta(state: EkfState, delta: ArrayLike, P: ArrayLike) -> EkfState:
+    """``state ⊕ delta`` with covariance ``P`` (same stamp)."""
+    delta = np.asarray(delta, dtype=float)
+    return EkfState(state.stamp_ns, fr.retract(state.X_PO, delta[:6]), state.bias_rad + delta[6:],
+                    P)
+
+
+def update_with_info(prior: EkfState, cands: ContactsLike, config: EkfConfig, *,
+                     at: EkfState | None = None, sigma_m: ArrayLike | None = None,
+                     gate_nis: ArrayLike | None = None) -> UpdateResult:
+    """Contact update (Eq. 9-19) of ``prior``; ``cands`` were computed at the iterate ``at``.
+
+    ``at`` None: a plain EKF update (``cands`` computed at ``prior``). Otherwise one IEKF iteration:
+    ``delta = K (z - h(at) - H (prior ⊖ at))`` applied to ``prior``, with ``H`` and ``K`` at ``at``
+    and the covariance from ``prior``. ``sigma_m`` (n,): the measurement standard deviation of
+    each contact (m; default ``config.sigma_contact_m`` for all); ``gate_nis`` (n,): each
+    contact's gate (default ``config.gate_nis``). The stamp is the prior's.
+    """
+    n = len(cands.distance_m)
+    if n == 0:
+        return UpdateResult(prior, np.zeros(0, dtype=bool), np.zeros(0))
+    lin = prior if at is None else at
+    meas = contact_measurement(cands, lin.X_PO[:3, 3], config.measurement)
+    H, k = meas.H, meas.rows_per_contact
+    P = prior.P
+    # (1) innovation z - h with z = 0, moved to the prior when linearised elsewhere (IEKF)
+    r = -meas.h
+    if at is not None:
+        r = r - H @ _delta(at, prior)
+    sig = (np.full(n, config.sigma_contact_m) if sigma_m is None
+           else np.asarray(sigma_m, dtype=float))
+    if k == 1:
+        r_var = sig**2  # (rows,)
+    else:  # rows normal, tangent, tangent per contact
+        tang = np.maximum(sig, config.sigma_tangent_m)
+        r_var = np.stack([sig, tang, tang], axis=1).reshape(-1) ** 2
+    PHt = P @ H.T
+    S = H @ PHt
+    _add_diag(S, r_var)
+    # (2) gate: normalised innovation squared of each contact, its rows' r^2 / S_jj summed
+    # (the correlations inside a contact's 3x3 block are ignored: a gate for absurd values only)
+    nis = r * r / np.diag(S)
+    if k > 1:
+        nis = nis.reshape(n, k).sum(axis=1)
+    used = nis <= (config.gate_nis if gate_nis is None else np.asarray(gate_nis, dtype=float))
+    if not used.all():
+        if not used.any():
+            return UpdateResult(prior, used, nis)
+        rows = np.repeat(used, k)
+        H, r, PHt = H[rows], r[rows], PHt[:, rows]
+        S = S[np.ix_(rows, rows)]
+        r_var = r_var[rows]
+    # (3) gain K = P H^T S^-1 via a solve on the small symmetric S
+    K = _spd_solve(S, PHt.T).T
+    # (4) correct: prior ⊕ K r (relative to the prior, also when iterating)
+    delta = K @ r
+    # (5) Joseph form, symmetrised, eigenvalue floor
+    IKH = -K @ H
+    _add_diag(IKH, 1.0)
+    P_new = IKH @ P @ IKH.T + (K * r_var) @ K.T  # K R K^T, R diagonal
+    if not (np.isfinite(delta).all() and np.isfinite(P_new).all()):
+        # Never let a numerical failure into the state: drop this update.
+        return UpdateResult(prior, np.zeros(n, dtype=bool), nis)
+    P_new = _floor_eigenvalues(P_new, config.eig_floor)
+    return UpdateResult(apply_delta(prior, delta, P_new), used, nis)
+
+
+def update(prior: EkfState, cands: ContactsLike, config: EkfConfig, *,
+           at: EkfState | None = None, sigma_m: ArrayLike | None = None,
+           gate_nis: ArrayLike | None = None) -> EkfState:
+    """:func:`update_with_info` without the info: the corrected snapshot."""
+    return update_with_info(prior, cands, config, at=at, sigma_m=sigma_m,
+                            gate_nis=gate_nis).state

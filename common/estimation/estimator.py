@@ -1,0 +1,358 @@
+"""``GraspEKF``: the grasp-state EKF stepped on joint-state messages (one object per run).
+
+Port contract
+-------------
+Input: :class:`~graspstate.common.messages.JointState` (``q_rad`` measured, ``tau_Nm`` optional),
+in any joint order whose names match the hand. Output of :meth:`GraspEKF.step`: a
+:class:`~graspstate.common.messages.GraspEstimate` stamped like the joint state (or ``None`` when
+the joint state was rejected: duplicate or out-of-order stamp, unknown joint names; counted in
+:attr:`GraspEKF.stats`, the state unchanged).
+
+One fusion step (at most every ``1 / update_rate_hz``; joint states in between publish the last
+posterior with the flag ``held``):
+
+1. ``q_dot = (q_k - q_j) / dt`` from the last fused measurement ``j`` (the bias is constant);
+2. candidates once, by GJK at ``(X_PO, q_k - b)`` of the last posterior: the fingers already at
+   their new place, the object not yet moved;
+3. the mode's contacts: ``joints`` the penetrating ones (``d < 0``), ``joints+torque`` also those
+   the torque stage accepts (friction cone, force threshold), even when ``d >= 0``. The torque
+   stage sees the penetrating candidates and the nearest other one per finger only (with more
+   per finger, ``(J^T)^+ tau`` spreads each force over all of them: on the ketchup recordings
+   this made ~50 % of the accepted contacts false at the true state); a torque contact with a
+   gap gets its own noise and a tight gate (``torque_gate_nis``): ignoring a false inferred
+   contact costs little, resolving a penetration is a must;
+4. predict (Eq. 7-8) with the penetrating contacts, when they sit on at least
+   ``predict_min_chains`` fingers (one finger touching does not hold the object, it slides) and
+   a rigid motion explains their velocities (``predict_max_residual``: squeezing fingers move no
+   object);
+5. update at the predicted state. The contacts were computed before the prediction moved the
+   object, so the update is the IEKF form linearised at the last posterior: ``h`` at the
+   predicted state is ``h + H (prior ⊖ posterior)`` to first order, no second GJK run. With
+   ``iterations > 1`` the same contact pairs are re-run at each iterate.
+
+``rigid`` is the baseline without in-hand localisation: the pose stays at the initial estimate.
+A bounded history (``history_s``) of ``(EkfState, StepInputs)`` is kept for the rollback of
+delayed measurements (a later issue): :attr:`GraspEKF.history`, :meth:`GraspEKF.state_at`.
+"""
+
+
+from __future__ import annotations
+
+import enum
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+import msgspec
+import numpy as np
+from numpy.typing import NDArray
+
+from graspstate.common import frames as fr
+from graspstate.common.estimation import ekf
+from graspstate.common.estimation.config import EkfConfig
+from graspstate.common.estimation.contacts import contacts_from_gjk
+from graspstate.common.estimation.torque import torque_contact_forces
+from graspstate.common.log import get_logger
+from graspstate.common.messages import GraspEstimate, JointState, Pose, SceneInit
+
+F64 = NDArray[np.float64]
+log = get_logger("estimation.estimator")
+
+
+class Mode(enum.Enum):
+    """Which measurements the EKF fuses (the paper's columns) or which baseline runs."""
+
+    RIGID = "rigid"
+    JOINTS = "joints"
+    JOINTS_TORQUE = "joints+torque"
+    JOINTS_TORQUE_APRILTAG = "joints+torque+apriltag"
+    JOINTS_TORQUE_FEATURES = "joints+torque+features"
+
+    @classmethod
+    def parse(cls, text: str) -> Mode:
+        """The mode named ``text``; ``ValueError`` listing the known names otherwise."""
+        try:
+            return cls(text.strip())
+        except ValueError:
+            raise ValueError(f"unknown mode {text!r}; known: {[m.value for m in cls]}") from None
+
+    @property
+    def implemented(self) -> bool:
+        """False for the camera modes, which need the vision pipeline of a later issue."""
+        return self in (Mode.RIGID, Mode.JOINTS, Mode.JOINTS_TORQUE)
+
+    @property
+    def uses_torque(self) -> bool:
+        return self not in (Mode.RIGID, Mode.JOINTS)
+
+
+@dataclass(frozen=True, slots=True)
+class StepInputs:
+    """What one accepted joint state brought: stamp (ns), measured joints (rad), torques (N m)."""
+
+    stamp_ns: int
+    q_meas_rad: F64
+    tau_Nm: F64 | None
+
+
+@dataclass(frozen=True, slots=True)
+class HistoryEntry:
+    """The posterior after the joint state ``inputs`` (for a held step: the last fused one)."""
+
+    state: ekf.EkfState
+    inputs: StepInputs
+
+
+@dataclass(slots=True)
+class StepStats:
+    """Counters of :meth:`GraspEKF.step` outcomes."""
+
+    accepted: int = 0
+    fused: int = 0
+    held: int = 0
+    duplicate: int = 0
+    out_of_order: int = 0
+    bad_names: int = 0
+    gated_contacts: int = 0
+
+
+class GraspEKF:
+    """The estimator of one grasp: hand and object models, initial estimate, mode, parameters.
+
+    ``hand``: a :class:`~graspstate.common.models.hand.HandModel`; ``obj``: an
+    :class:`~graspstate.common.models.objects.ObjectModel`; ``scene_init`` gives ``X_PO_init`` and
+    the initial standard deviations; the state starts at the first joint state's stamp.
+    """
+
+    def __init__(self, hand: Any, obj: Any, scene_init: SceneInit, mode: Mode | str,
+                 config: EkfConfig | None = None, *, contact_messages: bool = True) -> None:
+        self.mode = Mode.parse(mode) if isinstance(mode, str) else mode
+        if not self.mode.implemented:
+            raise ValueError(f"mode {self.mode.value!r} needs camera features, which this build "
+                             f"does not fuse yet; available: rigid, joints, joints+torque")
+        self.hand, self.obj, self.scene = hand, obj, scene_init
+        self.config = config or EkfConfig()
+        self.contact_messages = contact_messages  # False: estimates without contacts (faster)
+        self._ws = hand.new_workspace()
+        self._names = list(hand.joint_names)
+        # Chain of each link: the first joint from the root that moves it (-1: none does).
+        model = hand.pin_model
+        parents = [model.frames[lk.frame_id].parentJoint for lk in hand.links]
+        # supports[j] lists the joints from the root (0, the universe) to joint j
+        self._chain = np.array([model.supports[j][1] if j > 0 else -1 for j in parents])
+        self._X_init = fr.pose(fr.matrix_from_quat_wxyz(scene_init.X_PO_init.quat_wxyz),
+                               scene_init.X_PO_init.p_m)
+        self._state: ekf.EkfState | None = None
+        self._last_fused: StepInputs | None = None
+        self._last_stamp: int | None = None
+        self._last_estimate: GraspEstimate | None = None
+        # Time-ordered, front is the oldest; no entry older than newest - history_s.
+        self._history: deque[HistoryEntry] = deque()
+        self._seq = 0
+        self.stats = StepStats()
+
+    # --- read access ------------------------------------------------------------------------
+
+    @property
+    def state(self) -> ekf.EkfState | None:
+        """The current posterior (None before the first joint state)."""
+        return self._state
+
+    @property
+    def history(self) -> tuple[HistoryEntry, ...]:
+        """Snapshots and inputs of the last ``history_s`` seconds, oldest first."""
+        return tuple(self._history)
+
+    def state_at(self, stamp_ns: int) -> ekf.EkfState | None:
+        """The posterior in force at ``stamp_ns`` (the last entry at or before it), or None when
+        ``stamp_ns`` is older than the history."""
+        for entry in reversed(self._history):
+            if entry.inputs.stamp_ns <= stamp_ns:
+                return entry.state
+        return None
+
+    # --- stepping ---------------------------------------------------------------------------
+
+    def step(self, js: JointState) -> GraspEstimate | None:
+        """Fuse one joint state; the estimate at its stamp, or None if it was rejected."""
+        if self._last_stamp is not None and js.stamp_ns <= self._last_stamp:
+            if js.stamp_ns == self._last_stamp:
+                self.stats.duplicate += 1
+            else:
+                self.stats.out_of_order += 1
+            log.debug("joint state %d rejected (last %d)", js.stamp_ns, self._last_stamp)
+            return None
+        inputs = self._inputs(js)
+        if inputs is None:
+            self.stats.bad_names += 1
+            return None
+        self._last_stamp = inputs.stamp_ns
+        self.stats.accepted += 1
+        if self._state is None:
+            s = self.scene
+            self._state = ekf.initial_state(inputs.stamp_ns, self._X_init, len(self._names),
+                                            s.sigma_pos_m, s.sigma_rot_rad, s.sigma_bias_rad)
+            estimate = self._fuse(inputs, first=True)
+        elif (self.mode is not Mode.RIGID and self._last_fused is not None
+              and inputs.stamp_ns - self._last_fused.stamp_ns < self.config.update_period_ns):
+            self.stats.held += 1
+            estimate = self._held(inputs.stamp_ns)
+        else:
+            estimate = self._fuse(inputs, first=False)
+        self._remember(inputs)
+        self._last_estimate = estimate
+        return estimate
+
+    def _inputs(self, js: JointState) -> StepInputs | None:
+        q = np.asarray(js.q_rad, dtype=float)
+        tau = None if js.tau_Nm is None else np.asarray(js.tau_Nm, dtype=float)
+        if js.names != self._names:
+            index = {n: i for i, n in enumerate(js.names)}
+            if sorted(index) != sorted(self._names) or len(index) != len(js.names):
+                log.warning("joint state names %s do not match the hand's %s", js.names,
+                            self._names)
+                return None
+            order = [index[n] for n in self._names]
+            q = q[order]
+            tau = None if tau is None else tau[order]
+        q.setflags(write=False)
+        if tau is not None:
+            tau.setflags(write=False)
+        return StepInputs(js.stamp_ns, q, tau)
+
+    def _remember(self, inputs: StepInputs) -> None:
+        assert self._state is not None
+        self._history.append(HistoryEntry(self._state, inputs))
+        horizon = inputs.stamp_ns - round(self.config.history_s * 1e9)
+        while self._history[0].inputs.stamp_ns < horizon:
+            self._history.popleft()
+
+    def candidates(self, state: ekf.EkfState, q_meas: F64) -> Any:
+        """Contact candidates (GJK) at ``state`` for the measured joints ``q_meas`` (rad)."""
+        return contacts_from_gjk(self.hand, self._ws, self.obj, state.X_PO,
+                                 q_meas - state.bias_rad, max_distance_m=self.config.max_distance_m)
+
+    def _torque_candidates(self, cands: Any) -> NDArray[np.bool_]:
+        """Which candidates the torque stage sees: the penetrating ones and, per chain, the
+        nearest of the others (with several candidates on one finger the pseudo-inverse spreads
+        the force over all of them and makes false contacts)."""
+        d = np.asarray(cands.distance_m)
+        keep = d < 0.0
+        chains = self._chain[np.asarray(cands.link_index)]
+        for c in np.unique(chains[~keep]):
+            if c < 0:
+                continue  # a link no joint moves: torques say nothing about it
+            idx = np.flatnonzero((chains == c) & ~keep)
+            keep[idx[np.argmin(d[idx])]] = True
+        return keep
+
+    def select_contacts(self, cands: Any, tau: F64 | None,
+                        flags: list[str] | None = None) -> tuple[Any, F64 | None]:
+        """The mode's contacts among ``cands`` and their torque forces (N, (k, 3), or None):
+        the penetrating ones, plus (``joints+torque``) those the torque stage accepts; a
+        missing ``tau`` adds the flag ``no_torque``."""
+        flags = [] if flags is None else flags
+        mask = np.asarray(cands.distance_m) < 0.0
+        forces = None
+        if self.mode.uses_torque and len(mask):
+            if tau is None:
+                flags.append("no_torque")
+            else:
+                seen = self._torque_candidates(cands) if self.config.torque_nearest_per_chain \
+                    else np.ones(len(mask), dtype=bool)
+                sub = cands if seen.all() else cands.select(seen)
+                res = torque_contact_forces(sub, tau,
+                                            friction_angle_rad=self.config.friction_angle_rad,
+                                            force_threshold_N=self.config.force_threshold_N)
+                all_forces = np.zeros((len(mask), 3))
+                all_forces[seen] = res.forces_N
+                mask[np.flatnonzero(seen)[np.asarray(res.accepted, dtype=bool)]] = True
+                forces = all_forces[mask]
+        return cands.select(mask), forces
+
+    def _fuse(self, inputs: StepInputs, *, first: bool) -> GraspEstimate:
+        flags: list[str] = ["initial"] if first else []
+        post = self._state
+        assert post is not None
+        if self.mode is Mode.RIGID:
+            self._state = ekf.EkfState(inputs.stamp_ns, post.X_PO, post.bias_rad, post.P)
+            self._last_fused = inputs
+            self.stats.fused += 1
+            return self._estimate(inputs.stamp_ns, None, None, flags)
+        cfg = self.config
+        cands = self.candidates(post, inputs.q_meas_rad)
+        used, forces = self.select_contacts(cands, inputs.tau_Nm, flags)
+        if first:
+            prior = post
+        else:
+            assert self._last_fused is not None
+            dt = (inputs.stamp_ns - self._last_fused.stamp_ns) * 1e-9
+            q_dot = (inputs.q_meas_rad - self._last_fused.q_meas_rad) / dt
+            pressing = np.asarray(used.distance_m) < -cfg.predict_min_penetration_m
+            drive = used if pressing.all() else used.select(pressing)
+            chains = np.unique(self._chain[np.asarray(drive.link_index)])
+            if len(chains) < cfg.predict_min_chains:
+                drive = None  # one touching finger does not hold the object: it may slide
+            prior = ekf.predict(post, q_dot, dt, drive, cfg)
+        # Linearised where the contacts were computed: the last posterior, at the new stamp.
+        at = ekf.EkfState(prior.stamp_ns, post.X_PO, post.bias_rad, prior.P)
+        # Kinematic contacts (penetrating) are seen; torque contacts with a gap only inferred.
+        seen = np.asarray(used.distance_m) < 0.0
+        sigma = np.where(seen, cfg.sigma_contact_m, cfg.sigma_torque_contact_m)
+        gate = np.where(seen, cfg.gate_nis, cfg.torque_gate_nis)
+        res = ekf.update_with_info(prior, used, cfg, at=at, sigma_m=sigma, gate_nis=gate)
+        for _ in range(cfg.iterations - 1):
+            if not res.used.any():
+                break
+            again = self._same_pairs(self.candidates(res.state, inputs.q_meas_rad), used)
+            if again is None:
+                break
+            res = ekf.update_with_info(prior, again, cfg, at=res.state, sigma_m=sigma,
+                                       gate_nis=gate)
+        gated = int((~res.used).sum())
+        if gated:
+            self.stats.gated_contacts += gated
+            flags.append("gated")
+        if len(used.distance_m) == 0:
+            flags.append("no_contacts")
+        self._state = res.state
+        self._last_fused = inputs
+        self.stats.fused += 1
+        return self._estimate(inputs.stamp_ns, used, forces, flags)
+
+    @staticmethod
+    def _same_pairs(cands: Any, used: Any) -> Any | None:
+        """The pairs of ``used`` (link, piece) re-found in ``cands``; None if any went missing."""
+        pairs = zip(cands.link_index, cands.piece_index, strict=True)
+        index = {(int(li), int(pi)): k for k, (li, pi) in enumerate(pairs)}
+        order = [index.get((int(li), int(pi)))
+                 for li, pi in zip(used.link_index, used.piece_index, strict=True)]
+        if any(k is None for k in order):
+            return None
+        mask = np.zeros(len(cands.distance_m), dtype=bool)
+        mask[order] = True
+        # Row order is irrelevant to the update (h and H come from the same candidates).
+        return cands.select(mask)
+
+    def _estimate(self, stamp_ns: int, used: Any, forces: F64 | None,
+                  flags: list[str]) -> GraspEstimate:
+        st = self._state
+        assert st is not None
+        contacts = []
+        if used is not None and self.contact_messages and len(used.distance_m):
+            contacts = used.to_messages(self.hand, forces)
+        self._seq += 1
+        return GraspEstimate(
+            stamp_ns=stamp_ns, seq=self._seq, mode=self.mode.value,
+            X_PO=Pose(p_m=st.X_PO[:3, 3].tolist(),
+                      quat_wxyz=fr.quat_wxyz_from_matrix(st.X_PO[:3, :3]).tolist()),
+            pose_covariance=st.P[:6, :6].ravel().tolist(), bias_rad=st.bias_rad.tolist(),
+            bias_std_rad=st.bias_std_rad.tolist(), contacts=contacts, flags=flags)
+
+    def _held(self, stamp_ns: int) -> GraspEstimate:
+        last = self._last_estimate
+        assert last is not None
+        self._seq += 1
+        flags = [f for f in last.flags if f != "initial"]
+        return msgspec.structs.replace(last, stamp_ns=stamp_ns, seq=self._seq,
+                                       flags=[*flags, "held"])

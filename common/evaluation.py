@@ -1,0 +1,230 @@
+"""Offline evaluation: run estimator modes over a recording and score them against ground truth.
+
+One pass over the recording in time order (no Zenoh, no clock: the in-process core of
+``graspstate eval``): each :class:`~graspstate.common.messages.JointState` steps one
+:class:`~graspstate.common.estimation.estimator.GraspEKF` per mode, each
+:class:`~graspstate.common.messages.GroundTruth` is kept for scoring. The recording's
+:class:`~graspstate.common.messages.SceneInit` names the models and gives the initial estimate.
+
+Scores (:class:`ModeResult`): at each ground-truth stamp the estimate nearest in time (estimates
+come at the joint rate, so at most half a joint period away) is compared with the true pose:
+position error (mm) and rotation angle error (deg), at the last ground truth ("terminal", the
+paper's Table I) and as RMS over all ground-truth samples. ``wall_s`` is the time spent in
+``GraspEKF.step`` only (decoding not included); ``steps`` the estimates produced.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from graspstate.common import frames as fr
+from graspstate.common.estimation.config import EkfConfig
+from graspstate.common.estimation.estimator import GraspEKF, Mode
+from graspstate.common.log import get_logger
+from graspstate.common.messages import GraspEstimate, GroundTruth, JointState, Pose, SceneInit
+from graspstate.common.recording import RecordingError, RecordingReader
+
+F64 = NDArray[np.float64]
+log = get_logger("evaluation")
+
+DEFAULT_MODES: tuple[Mode, ...] = (Mode.RIGID, Mode.JOINTS, Mode.JOINTS_TORQUE)
+
+
+def estimate_key(mode: Mode, namespace: str = "graspstate") -> str:
+    """Key of a mode's estimates in an evaluation recording."""
+    return f"{namespace}/eval/{mode.value}/estimate"
+
+
+def pose_matrix(p: Pose) -> F64:
+    """4x4 ``X`` of a message pose."""
+    return fr.pose(fr.matrix_from_quat_wxyz(p.quat_wxyz), p.p_m)
+
+
+@dataclass(frozen=True, slots=True)
+class ModeResult:
+    """Scores of one mode on one recording (mm, deg, counts, seconds)."""
+
+    mode: str
+    terminal_pos_err_mm: float
+    terminal_rot_err_deg: float
+    rms_pos_err_mm: float
+    rms_rot_err_deg: float
+    steps: int
+    wall_s: float
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON-ready: floats rounded, NaN (nothing to score) as null."""
+        def clean(v: Any) -> Any:
+            if isinstance(v, float):
+                return None if math.isnan(v) else round(v, 4)
+            return v
+        return {k: clean(v) for k, v in asdict(self).items()}
+
+
+@dataclass(frozen=True, slots=True)
+class RecordingResult:
+    """Every mode's scores on one recording; ``duration_s`` is the joint-state span."""
+
+    recording: str
+    scenario: str
+    duration_s: float
+    results: tuple[ModeResult, ...]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"recording": self.recording, "scenario": self.scenario,
+                "results": [r.to_json() for r in self.results]}
+
+
+class Track:
+    """Poses over time, appended in time order: stamps (ns) and 4x4 poses."""
+
+    def __init__(self) -> None:
+        self._stamps: list[int] = []
+        self._X: list[F64] = []
+
+    def append(self, stamp_ns: int, X: F64) -> None:
+        self._stamps.append(stamp_ns)
+        self._X.append(X)
+
+    def __len__(self) -> int:
+        return len(self._stamps)
+
+    @property
+    def stamps_ns(self) -> NDArray[np.int64]:
+        return np.asarray(self._stamps, dtype=np.int64)
+
+    @property
+    def poses(self) -> F64:
+        return np.asarray(self._X).reshape(-1, 4, 4)
+
+
+def nearest_indices(stamps_ns: NDArray[np.int64], query_ns: NDArray[np.int64]) -> NDArray[np.intp]:
+    """For each query stamp, the index of the nearest of ``stamps_ns`` (sorted, non-empty)."""
+    hi = np.clip(np.searchsorted(stamps_ns, query_ns), 1, len(stamps_ns) - 1)
+    lo = hi - 1
+    if len(stamps_ns) == 1:
+        return np.zeros(len(query_ns), dtype=np.intp)
+    take_hi = np.abs(stamps_ns[hi] - query_ns) < np.abs(query_ns - stamps_ns[lo])
+    return np.where(take_hi, hi, lo)
+
+
+def score(mode: str, estimates: Track, truth: Track, steps: int, wall_s: float) -> ModeResult:
+    """Errors of ``estimates`` at the ground-truth stamps from the first estimate on."""
+    nan = math.nan
+    if len(estimates) == 0 or len(truth) == 0:
+        return ModeResult(mode, nan, nan, nan, nan, steps, wall_s)
+    t_e, t_g = estimates.stamps_ns, truth.stamps_ns
+    keep = t_g >= t_e[0]  # before the first joint state there is no estimate to score
+    if not keep.any():
+        return ModeResult(mode, nan, nan, nan, nan, steps, wall_s)
+    X_est = estimates.poses[nearest_indices(t_e, t_g[keep])]
+    X_true = truth.poses[keep]
+    errs = np.array([fr.pose_error(Xt, Xe) for Xt, Xe in zip(X_true, X_est, strict=True)])
+    pos_mm, rot_deg = errs[:, 0] * 1e3, np.degrees(errs[:, 1])
+    return ModeResult(mode, float(pos_mm[-1]), float(rot_deg[-1]),
+                      float(np.sqrt(np.mean(pos_mm**2))), float(np.sqrt(np.mean(rot_deg**2))),
+                      steps, wall_s)
+
+
+def find_key(keys: Sequence[str], suffix: str, path: Path | str = "") -> str:
+    """The one key of ``keys`` that is ``suffix`` or ends with ``/suffix``."""
+    found = [k for k in keys if k == suffix or k.endswith("/" + suffix)]
+    if len(found) != 1:
+        what = "no channel" if not found else f"{len(found)} channels"
+        raise RecordingError(f"{path}: {what} `.../{suffix}` (channels: {', '.join(keys)})")
+    return found[0]
+
+
+def load_models(scene: SceneInit) -> tuple[Any, Any]:
+    """The hand and object models that ``scene`` names.
+
+    Hand: the project hand when the id names its URDF file (``graspstate_hand.urdf``, with any
+    folder, as the simulator writes it) or its stem; otherwise a URDF path (absolute, or relative
+    to the working directory). Object: a shipped name or an object directory.
+    """
+    from graspstate.common.models.hand import DEFAULT_HAND_URDF, HandModel
+    from graspstate.common.models.objects import ObjectModel
+
+    path = Path(scene.hand_model)
+    if path.name == DEFAULT_HAND_URDF.name or scene.hand_model == DEFAULT_HAND_URDF.stem:
+        hand = HandModel.from_urdf(DEFAULT_HAND_URDF)
+    elif path.suffix == ".urdf" and path.is_file():
+        hand = HandModel.from_urdf(path)
+    else:
+        raise RecordingError(f"hand model {scene.hand_model!r} is neither the project hand "
+                             f"({DEFAULT_HAND_URDF.name}) nor an existing URDF file")
+    return hand, ObjectModel.load(scene.object_model)
+
+
+EstimateSink = Callable[[Mode, GraspEstimate], None]
+
+
+def evaluate_recording(path: Path | str, modes: Sequence[Mode] = DEFAULT_MODES,
+                       config: EkfConfig | None = None, *, end_ns: int | None = None,
+                       duration_s: float | None = None, sink: EstimateSink | None = None,
+                       truth_sink: Callable[[str, GroundTruth], None] | None = None,
+                       models: tuple[Any, Any] | None = None) -> RecordingResult:
+    """Run every mode over ``path`` and score it: up to ``end_ns``, or over the first
+    ``duration_s`` seconds of joint states, if given.
+
+    ``sink(mode, estimate)`` receives every estimate, ``truth_sink(key, gt)`` every ground truth,
+    in time order (for ``--record``). ``models`` = (hand, obj) skips loading them. Raises
+    :class:`~graspstate.common.recording.RecordingError` for unreadable or incomplete recordings.
+    """
+    path = Path(path)
+    reader = RecordingReader(path)
+    channels = {c.key: c for c in reader.channels()}
+    keys = list(channels)
+    scene_key = find_key(keys, "scene/init", path)
+    js_key = find_key(keys, "hand/joint_state", path)
+    gt_key = find_key(keys, "sim/ground_truth", path)
+    if duration_s is not None:
+        cut = channels[js_key].first_ns + round(duration_s * 1e9)
+        end_ns = cut if end_ns is None else min(end_ns, cut)
+    scene = reader.first(scene_key)
+    if not isinstance(scene, SceneInit):
+        raise RecordingError(f"{path}: `{scene_key}` holds no SceneInit")
+    hand, obj = models if models is not None else load_models(scene)
+    cfg = config or EkfConfig()
+    # contacts in the estimates only when they are recorded (building them costs time)
+    filters = {m: GraspEKF(hand, obj, scene, m, cfg, contact_messages=sink is not None)
+               for m in modes}
+    tracks = {m: Track() for m in modes}
+    wall = dict.fromkeys(modes, 0.0)
+    truth = Track()
+    first_js = last_js = None
+    for rec in reader.messages(keys=[js_key, gt_key], end_ns=end_ns):
+        msg = rec.message
+        if isinstance(msg, GroundTruth):
+            truth.append(msg.stamp_ns, pose_matrix(msg.X_PO))
+            if truth_sink is not None:
+                truth_sink(rec.key, msg)
+            continue
+        if not isinstance(msg, JointState):
+            continue
+        first_js = msg.stamp_ns if first_js is None else first_js
+        last_js = msg.stamp_ns
+        for m, f in filters.items():
+            t0 = time.perf_counter()
+            est = f.step(msg)
+            wall[m] += time.perf_counter() - t0
+            if est is None:
+                continue
+            tracks[m].append(est.stamp_ns, f.state.X_PO)  # read-only, no copy
+            if sink is not None:
+                sink(m, est)
+    if first_js is None:
+        raise RecordingError(f"{path}: no joint states on `{js_key}`")
+    results = tuple(score(m.value, tracks[m], truth, filters[m].stats.accepted, wall[m])
+                    for m in modes)
+    for m in modes:
+        log.debug("%s %s: %s", path.name, m.value, filters[m].stats)
+    return RecordingResult(str(path), scene.scenario, (last_js - first_js) * 1e-9, results)

@@ -1,0 +1,130 @@
+"""``graspstate eval R.mcap [R2.mcap ...] [--modes ...] [--json] [--record OUT.mcap]``.
+
+Runs each mode in-process over each recording's joint states and scores it against the
+recording's ground truth (see :mod:`graspstate.common.evaluation`). Human output: one table per
+recording in the shape of the paper's Table I; ``--json``: one object
+``{"recordings": [{"recording", "scenario", "results": [{"mode", "terminal_pos_err_mm",
+"terminal_rot_err_deg", "rms_pos_err_mm", "rms_rot_err_deg", "steps", "wall_s"}]}]}``.
+``--record OUT.mcap`` writes every mode's estimates (key ``graspstate/eval/<mode>/estimate``) and
+the ground truth; with several recordings, one file each: ``OUT-<recording stem>.mcap``.
+Exit status: 0, or 2 for a recording that cannot be read or bad arguments (one line on stderr).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import yaml
+
+from graspstate.common.estimation.config import EkfConfig
+from graspstate.common.estimation.estimator import Mode
+from graspstate.common.evaluation import (
+    DEFAULT_MODES,
+    RecordingResult,
+    estimate_key,
+    evaluate_recording,
+)
+from graspstate.common.log import get_logger
+from graspstate.common.recording import RecordingWriter
+
+log = get_logger("cli.eval")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("recordings", nargs="+", type=Path,
+                        help="MCAP recordings with ground truth")
+    parser.add_argument("--modes", default=",".join(m.value for m in DEFAULT_MODES),
+                        help="comma-separated modes (default: %(default)s)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--record", type=Path, default=None, metavar="OUT.mcap",
+                        help="write the estimates and the ground truth to OUT.mcap")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="only the first S seconds of each recording")
+    parser.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
+                        help="override an EKF parameter (see common/estimation/config.py)")
+
+
+def parse_modes(text: str) -> tuple[Mode, ...]:
+    """Modes from ``rigid,joints``; ``ValueError`` for unknown or not yet available ones."""
+    modes = tuple(Mode.parse(t) for t in text.split(",") if t.strip())
+    if not modes:
+        raise ValueError("--modes is empty")
+    missing = [m.value for m in modes if not m.implemented]
+    if missing:
+        raise ValueError(f"modes {missing} need camera features, not fused by this build yet")
+    return modes
+
+
+def parse_params(items: list[str]) -> EkfConfig:
+    """An :class:`EkfConfig` with ``KEY=VALUE`` overrides (values parsed as YAML scalars)."""
+    values = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise ValueError(f"--param {item!r}: expected KEY=VALUE")
+        values[key.strip()] = yaml.safe_load(value)
+    return EkfConfig.from_mapping(values)
+
+
+def _record_path(out: Path, recording: Path, several: bool) -> Path:
+    return out.with_name(f"{out.stem}-{recording.stem}{out.suffix}") if several else out
+
+
+def _evaluate(path: Path, modes: tuple[Mode, ...], config: EkfConfig, args: argparse.Namespace,
+              several: bool) -> RecordingResult:
+    if args.record is None:
+        return evaluate_recording(path, modes, config, duration_s=args.duration)
+    with RecordingWriter(_record_path(args.record, path, several)) as writer:
+        return evaluate_recording(
+            path, modes, config, duration_s=args.duration,
+            sink=lambda mode, est: writer.write(estimate_key(mode), est),
+            truth_sink=writer.write)
+
+
+def format_table(res: RecordingResult) -> str:
+    """One recording's scores in the shape of the paper's Table I (modes as columns)."""
+    names = [r.mode for r in res.results]
+    width = max(14, *(len(n) + 2 for n in names))
+    head = f"{'':<24}" + "".join(f"{n:>{width}}" for n in names)
+    rows = [
+        ("Position in [mm]", "terminal_pos_err_mm", "{:.1f}"),
+        ("Orientation in [deg]", "terminal_rot_err_deg", "{:.1f}"),
+        ("RMS position [mm]", "rms_pos_err_mm", "{:.1f}"),
+        ("RMS orientation [deg]", "rms_rot_err_deg", "{:.1f}"),
+        ("steps", "steps", "{:d}"),
+        ("wall [s]", "wall_s", "{:.2f}"),
+    ]
+    lines = [f"{Path(res.recording).name}: scenario {res.scenario}, {res.duration_s:.1f} s", head]
+    for label, attr, fmt in rows:
+        lines.append(f"{label:<24}" + "".join(
+            f"{fmt.format(getattr(r, attr)):>{width}}" for r in res.results))
+    speed = [res.duration_s / r.wall_s if r.wall_s > 0 else float("inf") for r in res.results]
+    lines.append(f"{'x real time':<24}" + "".join(f"{s:>{width}.0f}" for s in speed))
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        modes = parse_modes(args.modes)
+        config = parse_params(args.param)
+    except ValueError as exc:
+        print(f"graspstate eval: {exc}", file=sys.stderr)
+        return 2
+    several = len(args.recordings) > 1
+    results = []
+    for path in args.recordings:
+        try:
+            results.append(_evaluate(path, modes, config, args, several))
+        except (ValueError, OSError) as exc:  # RecordingError, MessageError, model files
+            log.debug("evaluating %s failed", path, exc_info=True)
+            text = str(exc) if str(path) in str(exc) else f"{path}: {exc}"
+            print(f"graspstate eval: {text}".replace("\n", " "), file=sys.stderr)
+            return 2
+    if args.json:
+        print(json.dumps({"recordings": [r.to_json() for r in results]}))
+    else:
+        print("\n\n".join(format_table(r) for r in results))
+    return 0

@@ -1,0 +1,141 @@
+"""Offline evaluation (common/evaluation.py, ``graspstate eval``) and ``graspstate bench``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from graspstate.cli import main
+from graspstate.common import frames as fr
+from graspstate.common.estimation.estimator import Mode
+from graspstate.common.evaluation import Track, evaluate_recording, nearest_indices, score
+from graspstate.common.messages import GroundTruth, JointState
+from graspstate.common.recording import RecordingReader, RecordingWriter
+from tests.common.grasp_scenes import (
+    BOX_HALF_M,
+    pose_msg,
+    scene_init,
+    write_box_object,
+    write_parallel_gripper,
+)
+
+REPO = Path(__file__).resolve().parents[2]
+SHIPPED_KETCHUP = sorted(REPO.glob("recordings/ketchup.mcap"))
+RESULT_KEYS = {"mode", "terminal_pos_err_mm", "terminal_rot_err_deg", "rms_pos_err_mm",
+               "rms_rot_err_deg", "steps", "wall_s"}
+
+
+def write_gripper_recording(folder: Path, duration_s: float = 1.5, rate_hz: float = 200.0,
+                            seed: int = 3) -> Path:
+    """The box held by the parallel gripper while both fingers carry it 10 mm towards -y;
+    initial estimate 8 mm too far +y (and 1 mm off in the unobservable x and z)."""
+    rng = np.random.default_rng(seed)
+    urdf, box_dir = write_parallel_gripper(folder), write_box_object(folder)
+    names = ["left_slide", "right_slide"]
+    X_init = fr.pose(np.eye(3), [0.001, 0.008, 0.001])
+    path = folder / "gripper.mcap"
+    t0 = 10**9
+    with RecordingWriter(path) as w:
+        w.write("graspstate/scene/init", scene_init(urdf, box_dir, names, X_init,
+                                                    sigma_bias_rad=1e-4, scenario="gripper"))
+        n = round(duration_s * rate_hz)
+        for k in range(n + 1):
+            stamp = t0 + round(k * 1e9 / rate_hz)
+            s = -0.010 * min(1.0, k / (0.8 * n))  # the box's (and fingers') travel in y
+            q_true = np.array([BOX_HALF_M + s, BOX_HALF_M - s])
+            q = q_true + rng.normal(scale=2e-5, size=2)
+            tau = -10.0 + rng.normal(scale=0.05, size=2)  # both squeeze at 10 N
+            w.write("graspstate/hand/joint_state",
+                    JointState(stamp_ns=stamp, seq=k, names=names, q_rad=q.tolist(),
+                               tau_Nm=tau.tolist()))
+            if k % 2 == 0:
+                w.write("graspstate/sim/ground_truth", GroundTruth(
+                    stamp_ns=stamp, seq=k // 2, X_PO=pose_msg(fr.pose(np.eye(3), [0, s, 0])),
+                    q_true_rad=q_true.tolist(), bias_rad=[0.0, 0.0]))
+    return path
+
+
+@pytest.fixture(scope="module")
+def gripper_recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write_gripper_recording(tmp_path_factory.mktemp("rec"))
+
+
+def test_nearest_indices_and_score() -> None:
+    stamps = np.array([0, 10, 20, 30])
+    np.testing.assert_array_equal(nearest_indices(stamps, np.array([-5, 4, 6, 26, 99])),
+                                  [0, 0, 1, 3, 3])
+    est, truth = Track(), Track()
+    for k in range(4):
+        est.append(10 * k, fr.pose(np.eye(3), [0.001 * k, 0, 0]))
+        truth.append(10 * k + 1, fr.pose(fr.so3_exp([0, 0, np.radians(2.0)]), [0, 0, 0]))
+    r = score("joints", est, truth, steps=4, wall_s=0.5)
+    assert r.terminal_pos_err_mm == pytest.approx(3.0)
+    assert r.terminal_rot_err_deg == pytest.approx(2.0)
+    assert r.rms_pos_err_mm == pytest.approx(np.sqrt(np.mean(np.array([0, 1, 4, 9.0]))))
+    assert score("rigid", Track(), truth, 0, 0.0).to_json()["terminal_pos_err_mm"] is None
+
+
+def test_eval_on_synthetic_recording_beats_rigid(gripper_recording: Path) -> None:
+    res = evaluate_recording(gripper_recording)
+    by = {r.mode: r for r in res.results}
+    assert set(by) == {"rigid", "joints", "joints+torque"} and res.scenario == "gripper"
+    rigid = by["rigid"]
+    assert rigid.terminal_pos_err_mm == pytest.approx(np.sqrt(1 + 18**2 + 1), abs=0.3)
+    for mode in ("joints", "joints+torque"):
+        assert by[mode].terminal_pos_err_mm < 3.0, by[mode]
+        assert by[mode].rms_pos_err_mm < 0.5 * rigid.rms_pos_err_mm
+        assert by[mode].steps == 301
+    assert res.duration_s == pytest.approx(1.5)
+
+
+def test_eval_cli_json_and_record(gripper_recording: Path, tmp_path: Path, capsys) -> None:
+    out = tmp_path / "eval.mcap"
+    assert main(["eval", str(gripper_recording), "--modes", "rigid,joints+torque", "--json",
+                 "--record", str(out)]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert list(doc) == ["recordings"] and len(doc["recordings"]) == 1
+    rec = doc["recordings"][0]
+    assert set(rec) == {"recording", "scenario", "results"}
+    assert [r["mode"] for r in rec["results"]] == ["rigid", "joints+torque"]
+    assert all(set(r) == RESULT_KEYS for r in rec["results"])
+    counts = {c.key: c.count for c in RecordingReader(out).channels()}
+    assert counts == {"graspstate/eval/rigid/estimate": 301,
+                      "graspstate/eval/joints+torque/estimate": 301,
+                      "graspstate/sim/ground_truth": 151}
+    first = next(RecordingReader(out).messages(keys=["eval/joints+torque/estimate"]))
+    assert first.stamp_ns == 10**9 and first.message.contacts  # contacts recorded
+    # Human table, first 0.5 s only.
+    assert main(["eval", str(gripper_recording), "--duration", "0.5"]) == 0
+    text = capsys.readouterr().out
+    assert "Position in [mm]" in text and "joints+torque" in text and "x real time" in text
+
+
+def test_eval_cli_errors_exit_2(tmp_path: Path, capsys) -> None:
+    bad = tmp_path / "not.mcap"
+    bad.write_bytes(b"hello")
+    for args in (["eval", str(tmp_path / "missing.mcap")], ["eval", str(bad)],
+                 ["eval", str(bad), "--modes", "joints+torque+apriltag"]):
+        assert main(args) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("graspstate eval:") and "\n" not in err
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("recording", SHIPPED_KETCHUP, ids=lambda p: p.name)
+def test_torque_beats_rigid_on_shipped_ketchup(recording: Path) -> None:
+    res = evaluate_recording(recording, (Mode.RIGID, Mode.JOINTS_TORQUE), duration_s=8.0)
+    by = {r.mode: r for r in res.results}
+    assert by["joints+torque"].terminal_pos_err_mm < by["rigid"].terminal_pos_err_mm
+
+
+def test_bench_reports_step_times_and_replay(capsys) -> None:
+    assert main(["bench", "--steps", "20", "--json", "--object", "ketchup"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    fs = doc["fusion_step"]
+    for part in ("step", "contacts", "kinematics_jacobians", "torque", "ekf_linalg"):
+        assert 0.0 < fs[part]["median_us"] <= fs[part]["p99_us"]
+    assert fs["steps"] == 20 and fs["contacts_used_mean"] >= 3
+    assert doc["replay"]["x_real_time_total"] > 0.0 and doc["nq"] == 16
