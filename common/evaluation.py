@@ -11,6 +11,18 @@ come at the joint rate, so at most half a joint period away) is compared with th
 position error (mm) and rotation angle error (deg), at the last ground truth ("terminal", the
 paper's Table I) and as RMS over all ground-truth samples. ``wall_s`` is the time spent in
 ``GraspEKF.step`` only (decoding not included); ``steps`` the estimates produced.
+
+Symmetry-aware scores: every shipped object's frame puts z_O along its long axis (see each
+``object.json``), which for the bottles and the pen is also their (near) rotational symmetry
+axis. The rotation about that axis, and for the bottles the translation along it, are not
+observable from the fingers (paper, Sec. IV-C). So beside the plain errors each result carries
+``*_tilt_err_deg``: the angle between the true and the estimated z_O axes (the rotation error
+with the part about the axis removed), and the terminal position error split into its component
+along the true z_O axis (``terminal_pos_err_axial_mm``, absolute) and across it
+(``terminal_pos_err_radial_mm``); ``axial^2 + radial^2 = pos^2``. They are computed for every
+object; they mean "error modulo the symmetry" only for the (nearly) symmetric ones: ketchup
+(oval section), water and pen (round). The brush and the shampoo bottle are not symmetric about
+z_O, and their plain errors are the ones to read.
 """
 
 from __future__ import annotations
@@ -59,6 +71,10 @@ class ModeResult:
     rms_rot_err_deg: float
     steps: int
     wall_s: float
+    terminal_tilt_err_deg: float = math.nan  # angle between true and estimated z_O (deg)
+    rms_tilt_err_deg: float = math.nan
+    terminal_pos_err_axial_mm: float = math.nan  # |error . z_O true| (mm)
+    terminal_pos_err_radial_mm: float = math.nan  # error across z_O (mm)
 
     def to_json(self) -> dict[str, Any]:
         """JSON-ready: floats rounded, NaN (nothing to score) as null."""
@@ -116,6 +132,19 @@ def nearest_indices(stamps_ns: NDArray[np.int64], query_ns: NDArray[np.int64]) -
     return np.where(take_hi, hi, lo)
 
 
+def axis_errors(X_true: F64, X_est: F64) -> tuple[F64, F64, F64]:
+    """Symmetry-aware errors of pose pairs (k, 4, 4): the tilt (rad, angle between the z_O axes),
+    and the position error (m) along and across the true z_O axis (both >= 0), each (k,)."""
+    z_true, z_est = X_true[:, :3, 2], X_est[:, :3, 2]
+    # atan2 of |cross| and dot: accurate at small angles, unlike arccos of the dot
+    tilt = np.arctan2(np.linalg.norm(np.cross(z_true, z_est), axis=1),
+                      np.einsum("ij,ij->i", z_true, z_est))
+    err = X_est[:, :3, 3] - X_true[:, :3, 3]
+    along = np.einsum("ij,ij->i", err, z_true)
+    across = np.linalg.norm(err - along[:, None] * z_true, axis=1)
+    return tilt, np.abs(along), across
+
+
 def score(mode: str, estimates: Track, truth: Track, steps: int, wall_s: float) -> ModeResult:
     """Errors of ``estimates`` at the ground-truth stamps from the first estimate on."""
     nan = math.nan
@@ -129,9 +158,14 @@ def score(mode: str, estimates: Track, truth: Track, steps: int, wall_s: float) 
     X_true = truth.poses[keep]
     errs = np.array([fr.pose_error(Xt, Xe) for Xt, Xe in zip(X_true, X_est, strict=True)])
     pos_mm, rot_deg = errs[:, 0] * 1e3, np.degrees(errs[:, 1])
+    tilt, axial, radial = axis_errors(X_true, X_est)
+    tilt_deg = np.degrees(tilt)
     return ModeResult(mode, float(pos_mm[-1]), float(rot_deg[-1]),
                       float(np.sqrt(np.mean(pos_mm**2))), float(np.sqrt(np.mean(rot_deg**2))),
-                      steps, wall_s)
+                      steps, wall_s, terminal_tilt_err_deg=float(tilt_deg[-1]),
+                      rms_tilt_err_deg=float(np.sqrt(np.mean(tilt_deg**2))),
+                      terminal_pos_err_axial_mm=float(axial[-1] * 1e3),
+                      terminal_pos_err_radial_mm=float(radial[-1] * 1e3))
 
 
 def find_key(keys: Sequence[str], suffix: str, path: Path | str = "") -> str:

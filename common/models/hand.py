@@ -160,6 +160,14 @@ class HandModel:
         self.effort_limit = _read_only(model.effortLimit)
         self.links = links
         self._frame_list = [lk.frame_id for lk in links]
+        # (L, 1, nq) 1.0 where joint j moves link l (pinocchio's supports of its parent joint),
+        # for the batched point Jacobians from the world-frame joint Jacobians.
+        moves = np.zeros((len(links), 1, self.nq))
+        for i, lk in enumerate(links):
+            for j in model.supports[model.frames[lk.frame_id].parentJoint][1:]:
+                moves[i, 0, model.joints[j].idx_v] = 1.0
+        moves.flags.writeable = False
+        self._moves = moves
         self._frozen = True
 
     def __setattr__(self, name: str, value: object) -> None:
@@ -239,3 +247,25 @@ class HandModel:
         # J_v - [r]x J_w: a 3x3 product is faster from Python than row-by-row arithmetic.
         S = np.array([[0.0, -rz, ry], [rz, 0.0, -rx], [-ry, rx, 0.0]])
         return J[:3] - S @ J[3:]
+
+    def point_jacobians(self, ws: HandWorkspace, link_indices: ArrayLike, p_P: ArrayLike) -> F64:
+        """:meth:`point_jacobian` of n points at once: (n, 3, nq) for points ``p_P`` (n, 3) m in
+        P, point i fixed on link ``links[link_indices[i]]``, at the workspace's configuration.
+
+        One read of pinocchio's world-frame joint Jacobians (``data.J``, the motion subspaces as
+        twists at the origin of P) instead of one frame Jacobian per point: ``v_p = v + w x p``
+        per joint column, zero for the joints that do not move the link.
+        """
+        if ws.X_PF is None:
+            raise RuntimeError("point_jacobians before link_poses on this workspace")
+        idx = np.asarray(link_indices, dtype=np.int64).reshape(-1)
+        p = np.asarray(p_P, dtype=float).reshape(-1, 3)
+        if idx.shape[0] != p.shape[0]:
+            raise ValueError(f"{idx.shape[0]} link indices for {p.shape[0]} points")
+        Jm = ws.data.J.reshape(6, self.nq) * self._moves[idx]  # (n, 6, nq)
+        w, px, py, pz = Jm[:, 3:], p[:, 0, None], p[:, 1, None], p[:, 2, None]
+        out = Jm[:, :3].copy()
+        out[:, 0] += w[:, 1] * pz - w[:, 2] * py
+        out[:, 1] += w[:, 2] * px - w[:, 0] * pz
+        out[:, 2] += w[:, 0] * py - w[:, 1] * px
+        return out

@@ -27,7 +27,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="graspstate", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="graspstate",
+        description="In-hand object pose estimation (EKF over joint positions, torques and camera"
+        " features) as a Zenoh pipeline, with a MuJoCo simulator of the paper's experiments.")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, (module, help_text) in COMMANDS.items():

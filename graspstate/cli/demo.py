@@ -103,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             result, tracks, truth = _run_one(path)
         except (RecordingError, MessageError, OSError) as exc:
-            print(f"graspstate demo: {path}: {exc}".replace("\n", " "), file=sys.stderr)
+            print(f"graspstate demo: {exc}".replace("\n", " "), file=sys.stderr)
             return 2
         results.append(result)
         plot = args.out / f"{Path(path).stem}_errors.png"

@@ -4,7 +4,10 @@ Runs each mode in-process over each recording's joint states and scores it again
 recording's ground truth (see :mod:`graspstate.common.evaluation`). Human output: one table per
 recording in the shape of the paper's Table I; ``--json``: one object
 ``{"recordings": [{"recording", "scenario", "results": [{"mode", "terminal_pos_err_mm",
-"terminal_rot_err_deg", "rms_pos_err_mm", "rms_rot_err_deg", "steps", "wall_s"}]}]}``.
+"terminal_rot_err_deg", "rms_pos_err_mm", "rms_rot_err_deg", "steps", "wall_s",
+"terminal_tilt_err_deg", "rms_tilt_err_deg", "terminal_pos_err_axial_mm",
+"terminal_pos_err_radial_mm"}]}]}`` (the last four: errors about and along the object's z_O
+axis removed or split off, see :mod:`graspstate.common.evaluation`).
 ``--record OUT.mcap`` writes every mode's estimates (key ``graspstate/eval/<mode>/estimate``) and
 the ground truth; with several recordings, one file each: ``OUT-<recording stem>.mcap``.
 Exit status: 0, or 2 for a recording that cannot be read or bad arguments (one line on stderr).
@@ -94,6 +97,10 @@ def format_table(res: RecordingResult) -> str:
         ("Orientation in [deg]", "terminal_rot_err_deg", "{:.1f}"),
         ("RMS position [mm]", "rms_pos_err_mm", "{:.1f}"),
         ("RMS orientation [deg]", "rms_rot_err_deg", "{:.1f}"),
+        ("Tilt of z_O [deg]", "terminal_tilt_err_deg", "{:.1f}"),
+        ("RMS tilt of z_O [deg]", "rms_tilt_err_deg", "{:.1f}"),
+        ("Position along z_O [mm]", "terminal_pos_err_axial_mm", "{:.1f}"),
+        ("Position across z_O [mm]", "terminal_pos_err_radial_mm", "{:.1f}"),
         ("steps", "steps", "{:d}"),
         ("wall [s]", "wall_s", "{:.2f}"),
     ]
