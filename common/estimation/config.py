@@ -9,7 +9,8 @@ over ``dt`` seconds the variance grows by ``sigma**2 * dt``, whatever the step r
 
 How the defaults were chosen: ``graspstate eval`` on the five shipped simulated recordings
 (20 s each, joints at 200 Hz), mean terminal position / orientation error over the five,
-``joints`` | ``joints+torque`` (``rigid``: 21.0 mm / 22.0 deg):
+``joints`` | ``joints+torque`` (``rigid``: 21.0 mm / 22.0 deg). First round (previous defaults:
+force threshold 5 N, orientation random walk 2 deg/sqrt(s)):
 
 ========================================================  ===================  ===================
 configuration                                             joints               joints+torque
@@ -23,10 +24,36 @@ update_rate_hz 50                                         9.4 mm / 12.5 deg   10
 every joint state (200 Hz)                                11.7 mm / 16.1 deg   13.7 mm / 21.0 deg
 ========================================================  ===================  ===================
 
-Most of the orientation error is about the objects' symmetry axes, which the fingers do not
-observe. The second iteration does not measurably help (better in one mode, worse in the other)
-and doubles the GJK time; fusing faster than ~25 Hz makes things worse (the same constraint is
-applied as if independent, more often), and 25 Hz keeps offline replay above 30x real time.
+Second round, on the shipped recordings and two more seeds (``graspstate sim S --seed 11`` and
+``--seed 12``, no camera), ``joints+torque``, mean terminal position / orientation / tilt of
+z_O over the 15 runs (the orientation mean is dominated by the pen's unobservable roll):
+
+=============================================================  ==========================
+configuration                                                  joints+torque (15 runs)
+=============================================================  ==========================
+previous defaults (5 N, 2 deg/sqrt(s))                         9.4 mm / 15.7 deg / 8.5 deg
+force_threshold_N 8                                            5.5 mm / 12.5 deg / 5.8 deg
+force_threshold_N 10                                           5.6 mm / 13.2 deg / 8.0 deg
+8 N + sigma_rot_rw 3 deg/sqrt(s) (**defaults**)                5.5 mm / 11.5 deg / 5.0 deg
+8 N + sigma_rot_rw 4 deg/sqrt(s)                               5.9 mm / 10.8 deg / 5.0 deg
+8 N + sigma_pos_rw 8 mm/sqrt(s)                                9.0 mm / 12.7 deg / 7.1 deg
+8 N + touch_distance_m 0.5 mm (joints: 6.6 mm / 13.5 deg)      8.1 mm / 15.1 deg / 6.4 deg
+8 N + contact_depth_m 0.5 mm (two seeds only)                  10.7 mm / 17.3 deg
+8 N + torque_gate_nis 16 (two seeds only)                      7.1 mm / 11.9 deg
+8 N + sigma_torque_contact_m 1 mm                              6.1 mm / 12.3 deg / 6.7 deg
+8 N + update_rate_hz 50                                        7.0 mm / 12.5 deg / 5.5 deg
+8 N + friction_angle 35 deg                                    6.2 mm / 13.8 deg / 6.1 deg
+8 N + iterations 2 (two seeds only)                            8.5 mm / 13.1 deg
+=============================================================  ==========================
+
+The run-to-run spread is large (one seed's cell can move by 5 mm for a small change), so only
+changes that helped on every seed and have a physical reason were kept. ``contact_depth_m`` (the
+simulator's soft contacts rest ~0.5 mm deep) and ``touch_distance_m`` stay at 0: both made the
+torque mode worse. Most of the orientation error left is about the objects' symmetry axes (see
+``terminal_tilt_err_deg`` in :mod:`graspstate.common.evaluation` and ``docs/results.md``). The
+second iteration does not measurably help and doubles the GJK time; fusing faster than ~25 Hz
+makes things worse (the same constraint is applied as if independent, more often), and 25 Hz
+keeps offline replay above 30x real time.
 """
 
 
@@ -62,7 +89,9 @@ class EkfConfig:
 
     # --- process noise Q (random walks, per sqrt(second)) ---------------------------------------
     sigma_pos_rw_m: float = 0.004  # object position random walk (m / sqrt(s))
-    sigma_rot_rw_rad: float = math.radians(2.0)  # object orientation random walk (rad / sqrt(s))
+    # object orientation random walk (rad / sqrt(s)); 3 deg, not 2: with 2 the filter claimed
+    # 1-2 deg while the terminal tilt errors were 5-10 deg (overconfident, errors locked in)
+    sigma_rot_rw_rad: float = math.radians(3.0)
     sigma_bias_rw_rad: float = math.radians(0.05)  # joint-bias random walk (rad / sqrt(s))
     # Prediction noise proportional to the predicted motion: std of each pose component grows by
     # this fraction of the predicted displacement of that step (rolling/slipping contacts make the
@@ -76,6 +105,13 @@ class EkfConfig:
     # std for torque contacts that do not penetrate the estimate (d >= 0): a torque contact is
     # inferred, not seen, and a false one must not pull hard (m)
     sigma_torque_contact_m: float = 0.0005
+    # Depth at which a touching link sits in the object (m): the measurement is
+    # ``c_f - c_o = -contact_depth_m * n`` instead of 0. Soft fingertips and soft contact
+    # models press in (MuJoCo's here: ~0.5 mm at rest); 0 is the paper's rigid form.
+    contact_depth_m: float = 0.0
+    # Candidates closer than this (m) count as touching (kinematic contacts), not only d < 0:
+    # a link resting on the surface must not flicker in and out of the update with the noise.
+    touch_distance_m: float = 0.0
     # Mahalanobis gate per contact: a contact whose normalised innovation squared (summed over
     # its rows) exceeds this is left out of the update ("absurd" innovations only).
     gate_nis: float = 400.0
@@ -91,7 +127,12 @@ class EkfConfig:
     # --- contact detection -------------------------------------------------------------------
     max_distance_m: float = 0.01  # candidate pairs within this distance are returned by GJK
     friction_angle_rad: float = math.radians(45.0)  # torque contacts: half-angle of the cone
-    force_threshold_N: float = 5.0  # torque contacts: smallest accepted contact force (N)
+    # torque contacts: smallest accepted contact force (N). 8, not the paper's 5: at the true
+    # state (q_true, X_PO true) of the shipped recordings, the pseudo-inverse gives the
+    # non-touching candidates the torque stage sees forces of median 8-15 N (it spreads each
+    # finger's force over its candidates); 5 N accepts 31 % of them, 8 N 24 %, while the true
+    # contacts carry a median 16-20 N.
+    force_threshold_N: float = 8.0
     # The torque stage sees the penetrating candidates and only the nearest other one per
     # kinematic chain (finger); False: every candidate (the paper's form).
     torque_nearest_per_chain: bool = True
@@ -119,7 +160,7 @@ class EkfConfig:
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"EkfConfig.{name} is {value}, expected a finite number > 0")
         for name in ("sigma_bias_rw_rad", "motion_noise_frac", "eig_floor", "pinv_damping",
-                     "predict_max_residual",
+                     "predict_max_residual", "contact_depth_m", "touch_distance_m",
                      "force_threshold_N"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):

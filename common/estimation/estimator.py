@@ -14,13 +14,14 @@ posterior with the flag ``held``):
 1. ``q_dot = (q_k - q_j) / dt`` from the last fused measurement ``j`` (the bias is constant);
 2. candidates once, by GJK at ``(X_PO, q_k - b)`` of the last posterior: the fingers already at
    their new place, the object not yet moved;
-3. the mode's contacts: ``joints`` the penetrating ones (``d < 0``), ``joints+torque`` also those
-   the torque stage accepts (friction cone, force threshold), even when ``d >= 0``. The torque
-   stage sees the penetrating candidates and the nearest other one per finger only (with more
-   per finger, ``(J^T)^+ tau`` spreads each force over all of them: on the ketchup recordings
-   this made ~50 % of the accepted contacts false at the true state); a torque contact with a
-   gap gets its own noise and a tight gate (``torque_gate_nis``): ignoring a false inferred
-   contact costs little, resolving a penetration is a must;
+3. the mode's contacts: ``joints`` the touching ones (``d < touch_distance_m``, default 0: the
+   penetrating ones; the update drives them to ``d = -contact_depth_m``), ``joints+torque``
+   also those the torque stage accepts (friction cone, force threshold), even when
+   ``d >= 0``. The torque stage sees the touching candidates and the nearest other one per
+   finger only (with more per finger, ``(J^T)^+ tau`` spreads each force over all of them: on
+   the ketchup recordings this made ~50 % of the accepted contacts false at the true state); a
+   torque contact with a gap gets its own noise and a tight gate (``torque_gate_nis``):
+   ignoring a false inferred contact costs little, resolving a penetration is a must;
 4. predict (Eq. 7-8) with the penetrating contacts, when they sit on at least
    ``predict_min_chains`` fingers (one finger touching does not hold the object, it slides) and
    a rigid motion explains their velocities (``predict_max_residual``: squeezing fingers move no
@@ -38,6 +39,7 @@ delayed measurements (a later issue): :attr:`GraspEKF.history`, :meth:`GraspEKF.
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 from collections import deque
 from dataclasses import dataclass
@@ -237,7 +239,7 @@ class GraspEKF:
         nearest of the others (with several candidates on one finger the pseudo-inverse spreads
         the force over all of them and makes false contacts)."""
         d = np.asarray(cands.distance_m)
-        keep = d < 0.0
+        keep = d < self.config.touch_distance_m
         chains = self._chain[np.asarray(cands.link_index)]
         for c in np.unique(chains[~keep]):
             if c < 0:
@@ -252,7 +254,7 @@ class GraspEKF:
         the penetrating ones, plus (``joints+torque``) those the torque stage accepts; a
         missing ``tau`` adds the flag ``no_torque``."""
         flags = [] if flags is None else flags
-        mask = np.asarray(cands.distance_m) < 0.0
+        mask = np.asarray(cands.distance_m) < self.config.touch_distance_m
         forces = None
         if self.mode.uses_torque and len(mask):
             if tau is None:
@@ -297,18 +299,19 @@ class GraspEKF:
         # Linearised where the contacts were computed: the last posterior, at the new stamp.
         at = ekf.EkfState(prior.stamp_ns, post.X_PO, post.bias_rad, prior.P)
         # Kinematic contacts (penetrating) are seen; torque contacts with a gap only inferred.
-        seen = np.asarray(used.distance_m) < 0.0
+        seen = np.asarray(used.distance_m) < cfg.touch_distance_m
         sigma = np.where(seen, cfg.sigma_contact_m, cfg.sigma_torque_contact_m)
         gate = np.where(seen, cfg.gate_nis, cfg.torque_gate_nis)
-        res = ekf.update_with_info(prior, used, cfg, at=at, sigma_m=sigma, gate_nis=gate)
+        res = ekf.update_with_info(prior, self._pressed(used), cfg, at=at, sigma_m=sigma,
+                                   gate_nis=gate)
         for _ in range(cfg.iterations - 1):
             if not res.used.any():
                 break
             again = self._same_pairs(self.candidates(res.state, inputs.q_meas_rad), used)
             if again is None:
                 break
-            res = ekf.update_with_info(prior, again, cfg, at=res.state, sigma_m=sigma,
-                                       gate_nis=gate)
+            res = ekf.update_with_info(prior, self._pressed(again), cfg, at=res.state,
+                                       sigma_m=sigma, gate_nis=gate)
         gated = int((~res.used).sum())
         if gated:
             self.stats.gated_contacts += gated
@@ -319,6 +322,15 @@ class GraspEKF:
         self._last_fused = inputs
         self.stats.fused += 1
         return self._estimate(inputs.stamp_ns, used, forces, flags)
+
+    def _pressed(self, cands: Any) -> Any:
+        """``cands`` as the update sees them: each link ``contact_depth_m`` deeper than at rest,
+        i.e. ``c_f`` moved out along the normal, so that ``h = 0`` where ``d = -depth``."""
+        depth = self.config.contact_depth_m
+        if depth == 0.0 or len(cands.distance_m) == 0:
+            return cands
+        return dataclasses.replace(cands, c_f_P=cands.c_f_P + depth * cands.normal_P,
+                                   distance_m=cands.distance_m + depth)
 
     @staticmethod
     def _same_pairs(cands: Any, used: Any) -> Any | None:

@@ -147,3 +147,29 @@ def test_history_is_bounded_and_state_at_finds_snapshots(gripper) -> None:
     s = f.state_at(45_500_000)
     assert s is not None and s.stamp_ns == 45_000_000
     assert f.state_at(50_000_000) is f.state
+
+
+def test_touch_distance_makes_near_links_kinematic_contacts(gripper) -> None:
+    """Box 0.3 mm towards +y: the left finger is 0.3 mm deep, the right one 0.3 mm away."""
+    links = {}
+    for touch in (0.0, 0.001):
+        f = _filter(gripper, Mode.JOINTS, offset=(0.0, 0.0003, 0.0), update_rate_hz=None,
+                    touch_distance_m=touch)
+        est = f.step(_js(1_000_000, tau=None))
+        links[touch] = sorted(c.link for c in est.contacts)
+    assert links == {0.0: ["left"], 0.001: ["left", "right"]}
+
+
+def test_contact_depth_is_the_rest_penetration(gripper) -> None:
+    """Only the left finger touches (the right one is 10 mm away), 2 mm deep at the start: the
+    update stops at ``contact_depth_m`` deep instead of at d = 0."""
+    far = (BOX_HALF_M, BOX_HALF_M + 0.01)
+    ends = {}
+    for depth in (0.0, 0.0005):
+        f = _filter(gripper, Mode.JOINTS, offset=(0.0, 0.002, 0.0), update_rate_hz=None,
+                    contact_depth_m=depth)
+        for k in range(1, 30):
+            est = f.step(_js(k * 1_000_000, q=far, tau=None))
+        ends[depth] = est.X_PO.p_m[1]
+    assert ends[0.0] == pytest.approx(0.0, abs=1e-4)
+    assert ends[0.0005] == pytest.approx(0.0005, abs=1e-4)

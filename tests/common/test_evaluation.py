@@ -11,7 +11,13 @@ import pytest
 from graspstate.cli import main
 from graspstate.common import frames as fr
 from graspstate.common.estimation.estimator import Mode
-from graspstate.common.evaluation import Track, evaluate_recording, nearest_indices, score
+from graspstate.common.evaluation import (
+    Track,
+    axis_errors,
+    evaluate_recording,
+    nearest_indices,
+    score,
+)
 from graspstate.common.messages import GroundTruth, JointState
 from graspstate.common.recording import RecordingReader, RecordingWriter
 from tests.common.grasp_scenes import (
@@ -26,6 +32,8 @@ REPO = Path(__file__).resolve().parents[2]
 SHIPPED_KETCHUP = sorted(REPO.glob("recordings/ketchup.mcap"))
 RESULT_KEYS = {"mode", "terminal_pos_err_mm", "terminal_rot_err_deg", "rms_pos_err_mm",
                "rms_rot_err_deg", "steps", "wall_s"}
+SYMMETRY_KEYS = {"terminal_tilt_err_deg", "rms_tilt_err_deg", "terminal_pos_err_axial_mm",
+                 "terminal_pos_err_radial_mm"}
 
 
 def write_gripper_recording(folder: Path, duration_s: float = 1.5, rate_hz: float = 200.0,
@@ -78,6 +86,31 @@ def test_nearest_indices_and_score() -> None:
     assert score("rigid", Track(), truth, 0, 0.0).to_json()["terminal_pos_err_mm"] is None
 
 
+def test_axis_errors_split_about_and_across_the_symmetry_axis() -> None:
+    """A true pose tilted 30 deg; estimates off about and along its z_O, and across it."""
+    R_true = fr.so3_exp([np.radians(30.0), 0.0, 0.0])
+    X_true = fr.pose(R_true, [0.01, 0.02, 0.03])
+    z, x = R_true[:, 2], R_true[:, 0]
+    # 40 deg about the object's own z_O (a rotation on the right), 3 mm along z_O, 4 mm across
+    X_spin = fr.pose(R_true @ fr.so3_exp([0.0, 0.0, np.radians(40.0)]),
+                     X_true[:3, 3] + 0.003 * z + 0.004 * x)
+    # 7 deg about x_O: a pure tilt of the axis; 2 mm against z_O
+    X_tilt = fr.pose(R_true @ fr.so3_exp([np.radians(7.0), 0.0, 0.0]), X_true[:3, 3] - 0.002 * z)
+    tilt, axial, radial = axis_errors(np.stack([X_true, X_true]), np.stack([X_spin, X_tilt]))
+    np.testing.assert_allclose(np.degrees(tilt), [0.0, 7.0], atol=1e-9)
+    np.testing.assert_allclose(axial, [0.003, 0.002], atol=1e-12)
+    np.testing.assert_allclose(radial, [0.004, 0.0], atol=1e-12)
+    est, truth = Track(), Track()
+    truth.append(0, X_true)
+    est.append(0, X_spin)
+    r = score("joints", est, truth, steps=1, wall_s=0.0)
+    assert r.terminal_rot_err_deg == pytest.approx(40.0) and r.terminal_tilt_err_deg < 1e-6
+    assert r.terminal_pos_err_mm == pytest.approx(5.0)
+    assert (r.terminal_pos_err_axial_mm, r.terminal_pos_err_radial_mm) == (
+        pytest.approx(3.0), pytest.approx(4.0))
+    assert r.to_json()["rms_tilt_err_deg"] == pytest.approx(0.0, abs=1e-4)
+
+
 def test_eval_on_synthetic_recording_beats_rigid(gripper_recording: Path) -> None:
     res = evaluate_recording(gripper_recording)
     by = {r.mode: r for r in res.results}
@@ -100,7 +133,7 @@ def test_eval_cli_json_and_record(gripper_recording: Path, tmp_path: Path, capsy
     rec = doc["recordings"][0]
     assert set(rec) == {"recording", "scenario", "results"}
     assert [r["mode"] for r in rec["results"]] == ["rigid", "joints+torque"]
-    assert all(set(r) == RESULT_KEYS for r in rec["results"])
+    assert all(set(r) == RESULT_KEYS | SYMMETRY_KEYS for r in rec["results"])
     counts = {c.key: c.count for c in RecordingReader(out).channels()}
     assert counts == {"graspstate/eval/rigid/estimate": 301,
                       "graspstate/eval/joints+torque/estimate": 301,
@@ -111,6 +144,7 @@ def test_eval_cli_json_and_record(gripper_recording: Path, tmp_path: Path, capsy
     assert main(["eval", str(gripper_recording), "--duration", "0.5"]) == 0
     text = capsys.readouterr().out
     assert "Position in [mm]" in text and "joints+torque" in text and "x real time" in text
+    assert "Tilt of z_O [deg]" in text and "Position across z_O [mm]" in text
 
 
 def test_eval_cli_errors_exit_2(tmp_path: Path, capsys) -> None:
