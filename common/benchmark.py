@@ -8,6 +8,8 @@
   state fused) on a joint stream around that grasp, and of its parts: contacts (GJK with the
   forward kinematics and Jacobians inside), of which forward kinematics + Jacobians, the torque
   stage, and the EKF linear algebra (predict + update).
+- :func:`time_apriltag_detection`: per-image time of the AprilTag detector on a recording's
+  camera images (JPEG decoding not included).
 - :func:`replay_speed`: offline evaluation speed (x real time) of one mode on a recording; a
   synthetic one (:func:`write_synthetic_recording`, the grasp held still with joint noise) when no
   shipped recording exists.
@@ -165,8 +167,7 @@ def time_fusion_steps(hand: Any, obj: Any, fx: GraspFixture, steps: int = 2000,
         cands = contacts_from_gjk(hand, ws, obj, state.X_PO, q, max_distance_m=cfg.max_distance_m)
         t1 = clock()
         hand.link_poses(q, ws)
-        for li, c in zip(cands.link_index, cands.c_f_P, strict=True):
-            hand.point_jacobian(ws, int(li), c)
+        hand.point_jacobians(ws, cands.link_index, cands.c_f_P)  # as contacts_from_gjk does
         t2 = clock()
         used, _ = f.select_contacts(cands, tau)
         t3 = clock()
@@ -189,6 +190,43 @@ def time_fusion_steps(hand: Any, obj: Any, fx: GraspFixture, steps: int = 2000,
             "ekf_linalg": _stats_us(linalg), "steps": steps, "iterations": cfg.iterations,
             "candidates": len(fx.cands), "contacts_used_mean": round(float(np.mean(n_used)), 2),
             "fusion_rate": f.stats.fused}
+
+
+def time_apriltag_detection(path: Path, max_images: int = 250) -> dict[str, Any]:
+    """Median and p99 (ms) of ``AprilTagDetector.detect`` (tag36h11, default settings) per
+    camera image of the recording ``path`` (up to ``max_images``, each decoded by cv2 to grey
+    first, not timed), with the image size and the mean number of tags found."""
+    import cv2
+
+    from graspstate.common.recording import RecordingReader
+    from graspstate.common.vision.apriltag import AprilTagDetector
+
+    images = []
+    with RecordingReader(path) as reader:
+        for rec in reader.messages(["camera/image"]):
+            msg = rec.message
+            if msg is None or msg.encoding not in ("jpeg", "png"):
+                continue
+            gray = cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_GRAYSCALE)
+            if gray is not None:
+                images.append(gray)
+            if len(images) >= max_images:
+                break
+    if not images:
+        raise ValueError(f"{path}: no JPEG or PNG camera images")
+    times, tags = [], []
+    with AprilTagDetector() as detector:
+        detector.detect(images[0])  # the first call builds the decode tables: not timed
+        for gray in images:
+            t0 = time.perf_counter()
+            tags.append(len(detector.detect(gray)))
+            times.append(time.perf_counter() - t0)
+    ms = np.asarray(times) * 1e3
+    h, w = images[0].shape[:2]
+    return {"recording": str(path), "images": len(images), "width": int(w), "height": int(h),
+            "median_ms": round(float(np.median(ms)), 2),
+            "p99_ms": round(float(np.percentile(ms, 99)), 2),
+            "tags_mean": round(float(np.mean(tags)), 2)}
 
 
 def write_synthetic_recording(path: Path, hand: Any, obj: Any, fx: GraspFixture,
@@ -230,8 +268,11 @@ def replay_speed(path: Path, mode: Mode = Mode.JOINTS_TORQUE, config: EkfConfig 
             "terminal_pos_err_mm": round(r.terminal_pos_err_mm, 2)}
 
 
-def run_bench(hand: Any, obj: Any, steps: int, recording: Path | None = None) -> dict[str, Any]:
-    """Everything ``graspstate bench`` reports, as one JSON-ready dict."""
+def run_bench(hand: Any, obj: Any, steps: int, recording: Path | None = None,
+              apriltag_recording: Path | None = None) -> dict[str, Any]:
+    """Everything ``graspstate bench`` reports, as one JSON-ready dict. The AprilTag row times
+    the camera images of ``apriltag_recording`` (default: the shipped ``ketchup.mcap``; no row
+    when that does not exist)."""
     fx = grasp_like_state(hand, obj)
     out: dict[str, Any] = {"hand": hand.name, "nq": hand.nq, "object": obj.name,
                            "pieces": len(obj.pieces),
@@ -250,5 +291,10 @@ def run_bench(hand: Any, obj: Any, steps: int, recording: Path | None = None) ->
             path = write_synthetic_recording(Path(tmp) / "synthetic.mcap", hand, obj, fx)
             out["replay"] = {**replay_speed(path, models=(hand, obj)),
                              "recording": "synthetic (5 s, 200 Hz)"}
-    out["targets"] = {"step_p99_us": 1000.0, "replay_x_real_time": 20.0}
+    tag_recording = SHIPPED_RECORDINGS / "ketchup.mcap"
+    if apriltag_recording is not None:
+        tag_recording = apriltag_recording
+    if tag_recording.exists():
+        out["apriltag"] = time_apriltag_detection(tag_recording)
+    out["targets"] = {"step_p99_us": 1000.0, "replay_x_real_time": 20.0, "apriltag_ms": 15.0}
     return out

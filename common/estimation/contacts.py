@@ -25,10 +25,15 @@ Smoothness (what the EKF may linearise): ``d = n . (c_f - c_o)`` changes to firs
 witness points themselves jump between features, so the tangential part of ``c_f - c_o`` has no
 useful derivative. On tessellated rounded links ``d`` is smooth piecewise (facet changes).
 
-Cost: vectorised bounds (link spheres against the object's sphere, then a box holding each
-near link against each piece's box, in O) leave the near pairs; only those reach coal, lowest
-bound first, and a pair whose bound cannot beat the link's best distance so far is skipped. Far
-links cost no coal call. The GJK/EPA tolerance is 1e-9 m (coal's default 1e-6 m would show in
+Cost: vectorised lower bounds (link spheres against the object's sphere, then a box holding
+each near link against each piece's box, in O) leave the near pairs; only those reach coal,
+lowest bound first, and a pair whose bound cannot beat the link's best distance so far is
+skipped. Far links cost no coal call. Two more lower bounds use the previous calls (per thread):
+a pair's last coal distance minus how far the link moved relative to the object since, and the
+last box bounds minus that motion (recomputed once a link moved 0.5 mm). At joint rate the
+motion between calls is tiny, so about one coal query per candidate link remains. They only
+skip pairs that cannot win, so the result is the same bit for bit as without them (as a fresh
+thread computes it). The GJK/EPA tolerance is 1e-9 m (coal's default 1e-6 m would show in
 the finite-difference checks of the Jacobians).
 
 The object twist ``(v, omega)`` in P (``v`` of the object origin) moves a point ``c`` fixed on the
@@ -38,7 +43,6 @@ of the paper for hard-finger contacts (with the frames.py error state, the paper
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from typing import NamedTuple
@@ -48,19 +52,31 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from graspstate.common import messages
+from graspstate.common.estimation.pair_bounds import (
+    broad_phase,  # re-exported: part of this module's API
+    distance_request,
+    motion_bounds,
+    pair_table,
+    remember_queries,
+    reused_piece_bounds,
+)
 from graspstate.common.geometry import transform3s
 from graspstate.common.models.hand import HandModel, HandWorkspace
 from graspstate.common.models.objects import ObjectModel
+
+__all__ = ["ContactCandidates", "PairDistance", "broad_phase", "contacts_from_gjk",
+           "grasp_matrix_rows", "link_object_distance"]
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
 
 _TINY_M = 1e-9  # below this |d| the points coincide and (c_f - c_o) / d says nothing
-_SOLVER_TOL_M = 1e-9  # GJK and EPA convergence tolerance
 
 
 def _frozen(a: ArrayLike, dtype: type) -> np.ndarray:
-    out = np.asarray(a, dtype=dtype).view()  # a view: the caller's array stays writeable
+    if type(a) is not np.ndarray or a.dtype != dtype:
+        a = np.asarray(a, dtype=dtype)
+    out = a.view()  # a view: the caller's array stays writeable
     out.flags.writeable = False
     return out
 
@@ -86,18 +102,26 @@ class ContactCandidates:
     J: F64
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            dtype = np.int64 if f.name.endswith("_index") else np.float64
-            object.__setattr__(self, f.name, _frozen(getattr(self, f.name), dtype))
+        for name, dtype in _FIELD_DTYPES:
+            object.__setattr__(self, name, _frozen(getattr(self, name), dtype))
         n = self.link_index.shape[0]
-        shapes = {"piece_index": (n,), "c_o_P": (n, 3), "c_f_P": (n, 3), "normal_P": (n, 3),
-                  "distance_m": (n,)}
-        for name, shape in shapes.items():
+        for name, shape in (("piece_index", (n,)), ("c_o_P", (n, 3)), ("c_f_P", (n, 3)),
+                            ("normal_P", (n, 3)), ("distance_m", (n,))):
             if getattr(self, name).shape != shape:
                 raise ValueError(f"ContactCandidates.{name} has shape "
                                  f"{getattr(self, name).shape}, expected {shape}")
         if self.J.ndim != 3 or self.J.shape[:2] != (n, 3):
             raise ValueError(f"ContactCandidates.J has shape {self.J.shape}, expected ({n}, 3, nq)")
+
+    @classmethod
+    def _trusted(cls, *arrays: np.ndarray) -> ContactCandidates:
+        """From fresh arrays (made by the caller, shared with no one) of the right dtypes and
+        shapes: no checks, no views, made read-only in place."""
+        out = object.__new__(cls)
+        for (name, _), a in zip(_FIELD_DTYPES, arrays, strict=True):
+            a.setflags(write=False)
+            object.__setattr__(out, name, a)
+        return out
 
     @classmethod
     def empty(cls, nq: int) -> ContactCandidates:
@@ -117,7 +141,12 @@ class ContactCandidates:
     def select(self, mask: ArrayLike) -> ContactCandidates:
         """The candidates picked by a boolean mask (n,) or an index array."""
         m = np.asarray(mask)
-        return ContactCandidates(*(getattr(self, f.name)[m] for f in fields(self)))
+        if m.dtype == np.bool_ and m.shape == self.link_index.shape and m.all():
+            return self  # immutable: nothing to copy
+        if m.dtype != np.bool_ and m.size == 0:
+            m = m.astype(np.int64)  # an empty list is a float array: index nothing
+        # Indexing a validated instance keeps dtypes and row counts consistent: no checks.
+        return ContactCandidates._trusted(*(getattr(self, name)[m] for name, _ in _FIELD_DTYPES))
 
     def stacked_jacobian(self) -> F64:
         """All J stacked: (3n, nq), rows ``3i:3i+3`` are candidate i."""
@@ -166,6 +195,11 @@ class ContactCandidates:
         )
 
 
+_FIELD_DTYPES: tuple[tuple[str, type], ...] = tuple(
+    (f.name, np.int64 if f.name.endswith("_index") else np.float64)
+    for f in fields(ContactCandidates))
+
+
 class PairDistance(NamedTuple):
     """The nearest pair of one link and the object: piece, signed distance (m), ``c_o_P``,
     ``c_f_P``, ``normal_P`` (object -> link), all in P."""
@@ -175,130 +209,6 @@ class PairDistance(NamedTuple):
     c_o_P: F64
     c_f_P: F64
     normal_P: F64
-
-
-class _Table(NamedTuple):
-    """Broad- and narrow-phase data of one hand and one object, built once per thread.
-
-    The reused coal transforms and result are scratch, hence one table per thread (a
-    ``threading.local``), like the hand workspace. No ``coal.ComputeDistance`` functors: they
-    keep solver state between calls, and their answers then depend (by ~1e-7 m in EPA) on the
-    previous queries, which would make a replay differ from an in-process run.
-    """
-
-    link_center_F: F64  # (L, 3) m, bounding sphere of each link
-    link_radius_m: F64  # (L,)
-    box_center_F: F64  # (L, 3) m, axis-aligned box of each link in its frame F
-    box_half_F: F64  # (L, 3) m
-    obj_center_O: F64  # (3,) m, centre of the object's bounding sphere
-    obj_radius_m: float
-    piece_center_O: F64  # (3, 1, K) m, axis-aligned box of each piece in O (axis first)
-    piece_half_O: F64  # (3, 1, K) m
-    link_shapes: tuple[tuple[int, ...], ...]  # per link, its indices into the flat shape list
-    shape_link: I64  # (S,) the link of each shape
-    X_FS: F64  # (S, 4, 4) every link shape's pose in its link frame
-    shapes: tuple[coal.ConvexBase, ...]  # (S,) every link shape
-    pieces: tuple[coal.ConvexBase, ...]  # (K,) every object piece
-    T_PS: tuple[coal.Transform3s, ...]  # (S,) reused: set per call
-    T_PO: coal.Transform3s
-    request: coal.DistanceRequest
-    result: coal.DistanceResult
-
-
-def _request() -> coal.DistanceRequest:
-    request = coal.DistanceRequest()
-    request.enable_signed_distance = True  # EPA inside penetration
-    # Tighter than coal's 1e-6 m: EPA's error then stays well below the changes of d that the
-    # EKF's Jacobians are checked against (and it costs no measurable time here).
-    request.gjk_tolerance = request.epa_tolerance = _SOLVER_TOL_M
-    return request
-
-
-_LOCAL = threading.local()
-_TABLES_MAX = 16
-
-
-def _table(hand: HandModel, obj: ObjectModel) -> _Table:
-    # Keyed by id(); the value holds the models so that an id cannot be reused while cached.
-    tables = _LOCAL.__dict__.setdefault("tables", {})
-    hit = tables.get((id(hand), id(obj)))
-    if hit is not None:
-        return hit[2]
-    allv = np.concatenate([p.vertices_O for p in obj.pieces])
-    center = 0.5 * (allv.min(axis=0) + allv.max(axis=0))
-    link_shapes, shapes, X_FS = [], [], []
-    for lk in hand.links:
-        link_shapes.append(tuple(range(len(shapes), len(shapes) + len(lk.shapes))))
-        shapes += lk.shapes
-        X_FS += list(lk.X_FS)
-    lo_O = np.array([p.vertices_O.min(axis=0) for p in obj.pieces])
-    hi_O = np.array([p.vertices_O.max(axis=0) for p in obj.pieces])
-    lo_F = np.array([np.concatenate(lk.vertices_F).min(axis=0) for lk in hand.links])
-    hi_F = np.array([np.concatenate(lk.vertices_F).max(axis=0) for lk in hand.links])
-    t = _Table(
-        np.array([lk.center_F for lk in hand.links]).reshape(-1, 3),
-        np.array([lk.radius_m for lk in hand.links], dtype=float),
-        0.5 * (lo_F + hi_F), 0.5 * (hi_F - lo_F),
-        center, float(np.max(np.linalg.norm(allv - center, axis=1))),
-        (0.5 * (lo_O + hi_O)).T[:, None, :].copy(), (0.5 * (hi_O - lo_O)).T[:, None, :].copy(),
-        tuple(link_shapes),
-        np.array([li for li, ss in enumerate(link_shapes) for _ in ss], dtype=np.int64),
-        np.array(X_FS).reshape(-1, 4, 4),
-        tuple(shapes), tuple(p.shape for p in obj.pieces),
-        tuple(coal.Transform3s() for _ in shapes), coal.Transform3s(), _request(),
-        coal.DistanceResult(),
-    )
-    if len(tables) >= _TABLES_MAX:
-        tables.pop(next(iter(tables)))
-    tables[(id(hand), id(obj))] = (hand, obj, t)
-    return t
-
-
-def _piece_bounds(t: _Table, X_PF: F64, X_PO: F64, max_distance_m: float) -> tuple[I64, F64]:
-    """Links near the object and a lower bound (l, K) of their signed distance to each piece.
-
-    (1) Link spheres against the object's sphere. (2) For the surviving links, a box in O that
-    holds the link: the intersection of the box around its sphere and the box around its own
-    box in F (as turned into O); its signed distance to every piece's box in O. Lower bounds of
-    the pair's signed distance: each box holds its shape, and enlarging both shapes can only
-    lower the signed distance.
-    """
-    R_OP = X_PO[:3, :3].T
-    R_OF = R_OP @ X_PF[:, :3, :3]  # (L, 3, 3)
-    p_OF = (X_PF[:, :3, 3] - X_PO[:3, 3]) @ X_PO[:3, :3]  # (L, 3)
-    s_O = (R_OF @ t.link_center_F[:, :, None])[:, :, 0] + p_OF
-    e = s_O - t.obj_center_O
-    gap = np.sqrt(np.einsum("ij,ij->i", e, e)) - t.link_radius_m - t.obj_radius_m
-    near = np.flatnonzero(gap < max_distance_m)
-    if near.size == 0:
-        return near, np.zeros((0, t.piece_center_O.shape[2]))
-    if near.size < gap.size:
-        R_OF, p_OF, s_O = R_OF[near], p_OF[near], s_O[near]
-    r = t.link_radius_m[near, None]
-    b_O = (R_OF @ t.box_center_F[near, :, None])[:, :, 0] + p_OF
-    h_O = (np.abs(R_OF) @ t.box_half_F[near, :, None])[:, :, 0]
-    lo, hi = np.maximum(s_O - r, b_O - h_O), np.minimum(s_O + r, b_O + h_O)
-    # Box-box signed distance, axis first: (3, l, K) gaps per axis (> 0: apart along it).
-    g = np.abs((0.5 * (lo + hi)).T[:, :, None] - t.piece_center_O)
-    g -= (0.5 * (hi - lo)).T[:, :, None] + t.piece_half_O
-    pos = np.maximum(g, 0.0)
-    bound = np.sqrt(np.einsum("ilk,ilk->lk", pos, pos))
-    bound += np.minimum(np.maximum(np.maximum(g[0], g[1]), g[2]), 0.0)
-    return near, bound
-
-
-def broad_phase(hand: HandModel, obj: ObjectModel, X_PF: F64, X_PO: ArrayLike,
-                max_distance_m: float) -> tuple[I64, I64, F64]:
-    """The link–piece pairs whose signed distance may be below ``max_distance_m``.
-
-    ``X_PF`` (L, 4, 4) link poses, ``X_PO`` (4, 4) object pose, in P. Returns ``(link, piece,
-    bound)`` (m,): ``bound`` is a lower bound of the pair's signed distance (m), from boxes
-    holding the link and the piece (see :func:`contacts_from_gjk`). Only these pairs reach coal.
-    """
-    near, bound = _piece_bounds(_table(hand, obj), X_PF, np.asarray(X_PO, dtype=float),
-                                max_distance_m)
-    li, pi = np.nonzero(bound < max_distance_m)
-    return near[li], pi, bound[li, pi]
 
 
 def _normals(d: F64, c_o: F64, c_f: F64, coal_normal: F64) -> F64:
@@ -319,7 +229,7 @@ def link_object_distance(hand: HandModel, link_index: int, X_PF: ArrayLike, obj:
     objects, the reference the fast path is tested against. ``None`` if nothing was compared."""
     link = hand.links[link_index]
     X_PF = np.asarray(X_PF, dtype=float)
-    T_PO, request = transform3s(X_PO), _request()
+    T_PO, request = transform3s(X_PO), distance_request()
     best: PairDistance | None = None
     for k in range(len(obj.pieces)) if pieces is None else pieces:
         for shape, X_FS in zip(link.shapes, link.X_FS, strict=True):
@@ -342,44 +252,56 @@ def contacts_from_gjk(hand: HandModel, ws: HandWorkspace, obj: ObjectModel, X_PO
     Runs the forward kinematics into ``ws`` (so ``hand.point_jacobian(ws, ...)`` afterwards is at
     ``q_rad``). Conventions: module docstring.
     """
-    t = _table(hand, obj)
+    t = pair_table(hand, obj)
     X_PF = hand.link_poses(q_rad, ws)
     X_PO = np.asarray(X_PO, dtype=float)
-    near, bound = _piece_bounds(t, X_PF, X_PO, max_distance_m)
-    if near.size == 0:
+    b = reused_piece_bounds(t, X_PF, X_PO, max_distance_m)
+    rows, cols = np.nonzero(b.bound < max_distance_m)
+    if rows.size == 0:
         return ContactCandidates.empty(hand.nq)
+    bds = np.maximum(b.bound[rows, cols], motion_bounds(t, b, rows, cols))
+    keep = np.flatnonzero(bds < max_distance_m)
+    # Per link (rows ascending), its pieces by increasing bound; stop once a bound cannot beat
+    # the link's best distance so far.
+    order = keep[np.lexsort((bds[keep], rows[keep]))]
+    rows_l = rows[order].tolist()
+    links_of = b.near[rows[order]].tolist()
+    cols_l, bds_l = cols[order].tolist(), bds[order].tolist()
     t.T_PO.setTransform(X_PO[:3, :3], X_PO[:3, 3])
     X_PS = X_PF[t.shape_link] @ t.X_FS  # (S, 4, 4) every link shape in P, one product
     req, res = t.request, t.result
-    rows, cols = np.nonzero(bound < max_distance_m)
-    # Per link (rows ascending), its pieces by increasing bound; stop once a bound cannot beat
-    # the link's best distance so far.
-    order = np.lexsort((bound[rows, cols], rows))
-    rows, cols, bds = rows[order].tolist(), cols[order].tolist(), bound[rows, cols][order].tolist()
     links: list[int] = []
     best_of_link: list[tuple[int, float, F64, F64, F64]] = []  # piece, d, c_o, c_f, coal normal
-    j, n_pairs = 0, len(rows)
+    queried: list[tuple[int, int, int, float]] = []  # (row, link, piece, d) of each pair queried
+    j, n_pairs = 0, len(links_of)
     while j < n_pairs:
-        row = rows[j]
-        li = int(near[row])
+        li = links_of[j]
+        end = j + 1
+        while end < n_pairs and links_of[end] == li:
+            end += 1
         shapes = t.link_shapes[li]
         for s in shapes:
             t.T_PS[s].setTransform(X_PS[s, :3, :3], X_PS[s, :3, 3])
         best_d, best = max_distance_m, None
-        while j < n_pairs and rows[j] == row:
-            k, b = cols[j], bds[j]
-            j += 1
-            if b >= best_d:
-                continue  # and so are the link's remaining pairs: skip them
+        for jj in range(j, end):
+            if bds_l[jj] >= best_d:
+                break  # and so are the link's remaining pairs (sorted by bound)
+            k = cols_l[jj]
+            d_pair = np.inf
             for s in shapes:
                 res.clear()  # coal keeps the smaller of the old and new result otherwise
                 d = coal.distance(t.pieces[k], t.T_PO, t.shapes[s], t.T_PS[s], req, res)
+                d_pair = min(d_pair, d)
                 if d < best_d:
                     best_d, best = d, (k, d, res.getNearestPoint1(), res.getNearestPoint2(),
                                        np.array(res.normal))  # the normal is a view: copy
+            queried.append((rows_l[jj], li, k, d_pair))
+        j = end
         if best is not None:
             links.append(li)
             best_of_link.append(best)
+    if queried:
+        remember_queries(t, b, queried)
     if not links:
         return ContactCandidates.empty(hand.nq)
     pieces, d, c_o, c_f, coal_n = zip(*best_of_link, strict=True)
@@ -388,12 +310,9 @@ def contacts_from_gjk(hand: HandModel, ws: HandWorkspace, obj: ObjectModel, X_PO
     # the careful path only if not.
     if np.abs(np.einsum("ij,ij->i", n, n) - 1.0).max() > 1e-9:
         n = _normals(d, c_o, c_f, n)
-    return ContactCandidates(
-        np.array(links), np.array(pieces), c_o, c_f, n, d,
-        # reshape: for a one-joint hand pinocchio/eigenpy hands back (3,), not (3, 1)
-        np.array([hand.point_jacobian(ws, li, p) for li, p in zip(links, c_f, strict=True)]
-                 ).reshape(len(links), 3, hand.nq),
-    )
+    link_index = np.array(links, dtype=np.int64)
+    return ContactCandidates._trusted(link_index, np.array(pieces, dtype=np.int64), c_o, c_f, n,
+                                      d, hand.point_jacobians(ws, link_index, c_f))
 
 
 def grasp_matrix_rows(c_P: ArrayLike, p_PO: ArrayLike) -> F64:
@@ -406,10 +325,11 @@ def grasp_matrix_rows(c_P: ArrayLike, p_PO: ArrayLike) -> F64:
     """
     r = np.asarray(c_P, dtype=float).reshape(-1, 3) - np.asarray(p_PO, dtype=float)
     n = r.shape[0]
-    G_T = np.zeros((n, 3, 6))
-    G_T[:, [0, 1, 2], [0, 1, 2]] = 1.0
-    # -[r]x: rows (0, rz, -ry), (-rz, 0, rx), (ry, -rx, 0)
-    G_T[:, 0, 4], G_T[:, 0, 5] = r[:, 2], -r[:, 1]
-    G_T[:, 1, 3], G_T[:, 1, 5] = -r[:, 2], r[:, 0]
-    G_T[:, 2, 3], G_T[:, 2, 4] = r[:, 1], -r[:, 0]
+    G_T = np.zeros((n, 18))  # row-major (3, 6) per point; basic slices only (no index arrays)
+    G_T[:, 0:15:7] = 1.0  # the identity block: entries (0, 0), (1, 1), (2, 2)
+    # -[r]x: rows (0, rz, -ry), (-rz, 0, rx), (ry, -rx, 0) in columns 3..5
+    G_T[:, 4], G_T[:, 11], G_T[:, 15] = r[:, 2], r[:, 0], r[:, 1]
+    np.negative(r[:, 1], out=G_T[:, 5])
+    np.negative(r[:, 2], out=G_T[:, 9])
+    np.negative(r[:, 0], out=G_T[:, 16])
     return G_T.reshape(3 * n, 6)

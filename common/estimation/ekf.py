@@ -41,6 +41,7 @@ back to without copies.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import NamedTuple, Protocol
 
@@ -146,10 +147,16 @@ def initial_state(stamp_ns: int, X_PO: ArrayLike, m: int, sigma_pos_m: float,
 
 
 def process_noise_diag(m: int, config: EkfConfig) -> F64:
-    """Diagonal of ``Q`` per second (6+m,): pose and bias random walks."""
-    return np.concatenate([np.full(3, config.sigma_pos_rw_m**2),
-                           np.full(3, config.sigma_rot_rw_rad**2),
-                           np.full(m, config.sigma_bias_rw_rad**2)])
+    """Diagonal of ``Q`` per second (6+m,): pose and bias random walks (a fresh array)."""
+    return _noise_diag(m, config.sigma_pos_rw_m, config.sigma_rot_rw_rad,
+                       config.sigma_bias_rw_rad).copy()
+
+
+@functools.lru_cache(maxsize=32)
+def _noise_diag(m: int, pos: float, rot: float, bias: float) -> F64:
+    out = np.concatenate([np.full(3, pos**2), np.full(3, rot**2), np.full(m, bias**2)])
+    out.setflags(write=False)
+    return out
 
 
 class TwistFit(NamedTuple):
@@ -199,7 +206,8 @@ def predict(state: EkfState, q_dot_rad_s: ArrayLike, dt_s: float, cands: Contact
         raise ValueError(f"predict: dt_s is {dt_s}, expected > 0")
     q_dot = np.asarray(q_dot_rad_s, dtype=float)
     X = state.X_PO
-    var = process_noise_diag(state.m, config) * dt_s
+    var = _noise_diag(state.m, config.sigma_pos_rw_m, config.sigma_rot_rw_rad,
+                      config.sigma_bias_rw_rad) * dt_s
     if cands is not None and len(cands.distance_m) > 0:
         fit = fit_object_twist(cands, X[:3, 3], q_dot, config.pinv_damping)
         if fit.rel_residual <= config.predict_max_residual:
@@ -256,8 +264,8 @@ def contact_measurement(cands: ContactsLike, p_PO: F64, model: MeasurementModel)
         return Measurement(np.asarray(cands.distance_m, dtype=float), H, 1)
     T = contact_frames(cands.normal_P)  # (n, 3, 3)
     H_P = np.empty((n, 3, 6 + m))
-    H_P[:, :, :6] = -grasp_matrix_rows(cands.c_o_P, p_PO).reshape(n, 3, 6)
-    H_P[:, :, 6:] = -J
+    np.negative(grasp_matrix_rows(cands.c_o_P, p_PO).reshape(n, 3, 6), out=H_P[:, :, :6])
+    np.negative(J, out=H_P[:, :, 6:])
     H = np.einsum("nij,njk->nik", T, H_P).reshape(3 * n, 6 + m)
     h = np.einsum("nij,nj->ni", T, cands.c_f_P - cands.c_o_P).reshape(-1)
     return Measurement(h, H, 3)
@@ -277,7 +285,9 @@ def _floor_eigenvalues(P: F64, floor: float) -> F64:
     shifted = P.copy()
     _add_diag(shifted, -floor)
     # Cholesky of P - floor I succeeds iff min eig > floor: the cheap common case.
-    if lapack.dpotrf(shifted)[1] == 0:
+    # shifted is scratch and symmetric: its transpose is the Fortran-order array LAPACK takes
+    # without a copy
+    if lapack.dpotrf(shifted.T, overwrite_a=True)[1] == 0:
         return P
     w, V = np.linalg.eigh(P)
     P = (V * np.maximum(w, floor)) @ V.T
@@ -323,14 +333,16 @@ def update_with_info(prior: EkfState, cands: ContactsLike, config: EkfConfig, *,
     if k == 1:
         r_var = sig**2  # (rows,)
     else:  # rows normal, tangent, tangent per contact
-        tang = np.maximum(sig, config.sigma_tangent_m)
-        r_var = np.stack([sig, tang, tang], axis=1).reshape(-1) ** 2
+        r_var = np.empty((n, 3))
+        r_var[:, 0] = sig
+        r_var[:, 1:] = np.maximum(sig, config.sigma_tangent_m)[:, None]
+        r_var = np.square(r_var, out=r_var).reshape(-1)
     PHt = P @ H.T
     S = H @ PHt
     _add_diag(S, r_var)
     # (2) gate: normalised innovation squared of each contact, its rows' r^2 / S_jj summed
     # (the correlations inside a contact's 3x3 block are ignored: a gate for absurd values only)
-    nis = r * r / np.diag(S)
+    nis = r * r / S.diagonal()
     if k > 1:
         nis = nis.reshape(n, k).sum(axis=1)
     used = nis <= (config.gate_nis if gate_nis is None else np.asarray(gate_nis, dtype=float))

@@ -20,11 +20,13 @@ given (a caller that knows them subtracts them first).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.linalg import lapack
 
 from graspstate.common.estimation.contacts import ContactCandidates
 
@@ -65,6 +67,15 @@ class TorqueContactResult:
     accepted: B
 
 
+@functools.lru_cache(maxsize=64)
+def _gelsd_lwork(m: int, n: int) -> tuple[int, int]:
+    """LAPACK ``dgelsd`` work sizes (real, integer) for an (m, n) matrix and one right side."""
+    work, iwork, info = lapack.dgelsd_lwork(m, n, 1, 1e-3)
+    if info != 0:
+        raise RuntimeError(f"dgelsd_lwork failed with info {info}")
+    return int(work), int(iwork)
+
+
 def contact_forces(cands: ContactCandidates, tau_Nm: ArrayLike, *, rcond: float = 1e-3) -> F64:
     """``lambda = (J^T)^+ tau`` (n, 3) N: the forces the links apply to the object, in P.
 
@@ -78,8 +89,18 @@ def contact_forces(cands: ContactCandidates, tau_Nm: ArrayLike, *, rcond: float 
         raise ValueError(f"tau_Nm has shape {tau.shape}, expected ({cands.nq},)")
     if len(cands) == 0:
         return np.zeros((0, 3))
-    J = cands.stacked_jacobian()
-    return (np.linalg.pinv(J.T, rcond=rcond) @ tau).reshape(-1, 3)
+    J_T = cands.stacked_jacobian().T  # (nq, 3n), Fortran order: what LAPACK wants
+    nq, rows = J_T.shape
+    b = np.zeros((max(nq, rows), 1))
+    b[:nq, 0] = tau
+    if np.isfinite(J_T).all() and np.isfinite(tau).all():
+        # The minimum-norm least-squares solution by SVD with the same cut-off as
+        # np.linalg.pinv (singular values <= rcond * max are zero), without forming the
+        # pseudo-inverse: ~2.5x faster here.
+        x, _, _, info = lapack.dgelsd(J_T, b, *_gelsd_lwork(nq, rows), rcond)
+        if info == 0:
+            return x[:rows, 0].reshape(-1, 3)
+    return (np.linalg.pinv(J_T, rcond=rcond) @ tau).reshape(-1, 3)  # failed, or NaN: as numpy
 
 
 def torque_contact_forces(
@@ -93,7 +114,7 @@ def torque_contact_forces(
     """Forces from the measured torques ``tau_Nm`` (nq,) and the friction-cone and threshold
     tests of each candidate (see the module text for the signs)."""
     forces = contact_forces(cands, tau_Nm, rcond=rcond)
-    mag = np.linalg.norm(forces, axis=1)
+    mag = np.sqrt(np.einsum("ij,ij->i", forces, forces))
     # Inward component >= |f| cos(angle) <=> angle to -normal <= friction angle; zero forces fail.
     inward = -np.einsum("ij,ij->i", forces, cands.normal_P)
     in_cone = (mag > 0.0) & (inward >= mag * math.cos(friction_angle_rad))

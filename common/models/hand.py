@@ -253,8 +253,11 @@ class HandModel:
         P, point i fixed on link ``links[link_indices[i]]``, at the workspace's configuration.
 
         One read of pinocchio's world-frame joint Jacobians (``data.J``, the motion subspaces as
-        twists at the origin of P) instead of one frame Jacobian per point: ``v_p = v + w x p``
-        per joint column, zero for the joints that do not move the link.
+        twists at the origin of P) instead of one frame Jacobian per point, zero for the joints
+        that do not move the link. Bit for bit :meth:`point_jacobian`'s result: the same shift
+        to the frame origin as pinocchio's ``LOCAL_WORLD_ALIGNED`` (``v - o_F x w``), then the
+        same ``J_v - [r]x J_w`` product (an estimator replay at 1 kHz amplifies a last-bit
+        difference to ~0.05 mm).
         """
         if ws.X_PF is None:
             raise RuntimeError("point_jacobians before link_poses on this workspace")
@@ -262,10 +265,16 @@ class HandModel:
         p = np.asarray(p_P, dtype=float).reshape(-1, 3)
         if idx.shape[0] != p.shape[0]:
             raise ValueError(f"{idx.shape[0]} link indices for {p.shape[0]} points")
-        Jm = ws.data.J.reshape(6, self.nq) * self._moves[idx]  # (n, 6, nq)
-        w, px, py, pz = Jm[:, 3:], p[:, 0, None], p[:, 1, None], p[:, 2, None]
-        out = Jm[:, :3].copy()
-        out[:, 0] += w[:, 1] * pz - w[:, 2] * py
-        out[:, 1] += w[:, 2] * px - w[:, 0] * pz
-        out[:, 2] += w[:, 0] * py - w[:, 1] * px
-        return out
+        Jm = ws.data.J.reshape(6, self.nq) * self._moves[idx]  # (n, 6, nq), world frame
+        o = ws.X_PF[idx, :3, 3]  # (n, 3) link frame origins
+        v, w = Jm[:, :3], Jm[:, 3:]  # views: v becomes the frame's LOCAL_WORLD_ALIGNED rows
+        ox, oy, oz = o[:, 0, None], o[:, 1, None], o[:, 2, None]
+        v[:, 0] -= oy * w[:, 2] - oz * w[:, 1]
+        v[:, 1] -= oz * w[:, 0] - ox * w[:, 2]
+        v[:, 2] -= ox * w[:, 1] - oy * w[:, 0]
+        r = p - o
+        S = np.zeros((idx.shape[0], 3, 3))  # [r]x per point
+        S[:, 0, 1], S[:, 0, 2] = -r[:, 2], r[:, 1]
+        S[:, 1, 0], S[:, 1, 2] = r[:, 2], -r[:, 0]
+        S[:, 2, 0], S[:, 2, 1] = -r[:, 1], r[:, 0]
+        return v - S @ w

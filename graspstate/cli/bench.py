@@ -1,10 +1,12 @@
-"""``graspstate bench [--json] [--steps N] [--object NAME] [--recording R.mcap]``.
+"""``graspstate bench [--json] [--steps N] [--object NAME] [--recording R.mcap]
+[--apriltag-recording R.mcap]``.
 
 Times one fusion step (predict + contacts + update, ``joints+torque``) of the project hand on an
 object (default: the shampoo, the most convex pieces) at a grasp-like state, split into its
-parts, and the offline replay speed of ``joints+torque`` on a shipped recording (or a synthetic
-one). See :mod:`graspstate.common.benchmark`. Targets (reported, not enforced): step p99 <= 1 ms,
-replay >= 20x real time.
+parts, the offline replay speed of ``joints+torque`` on a shipped recording (or a synthetic
+one), and the AprilTag detection per camera image (``--apriltag-recording``, default the shipped
+ketchup recording). See :mod:`graspstate.common.benchmark`. Targets (reported, not enforced):
+step p99 <= 1 ms, replay >= 20x real time, AprilTag <= 15 ms per 640x480 image.
 """
 
 from __future__ import annotations
@@ -25,6 +27,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--hand", type=Path, default=None, help="hand URDF (default: project)")
     parser.add_argument("--recording", type=Path, default=None,
                         help="recording for the replay speed (default: the first shipped one)")
+    parser.add_argument("--apriltag-recording", type=Path, default=None,
+                        help="recording whose camera images time the AprilTag detector "
+                             "(default: the shipped ketchup.mcap)")
 
 
 def format_report(r: dict[str, Any]) -> str:
@@ -46,9 +51,15 @@ def format_report(r: dict[str, Any]) -> str:
     lines.append(f"replay {rp['mode']} on {rp['recording']} ({rp['duration_s']:.1f} s): "
                  f"{rp['x_real_time_total']:.1f}x real time "
                  f"({rp['x_real_time_estimator']:.1f}x estimator only)")
+    at = r.get("apriltag")
+    if at is not None:
+        lines.append(f"AprilTag detection ({at['width']}x{at['height']}, {at['images']} images "
+                     f"of {Path(at['recording']).name}, {at['tags_mean']} tags): median "
+                     f"{at['median_ms']:.2f} ms, p99 {at['p99_ms']:.2f} ms")
     t = r["targets"]
     lines.append(f"targets: step p99 <= {t['step_p99_us']:.0f} us, replay >= "
-                 f"{t['replay_x_real_time']:.0f}x real time")
+                 f"{t['replay_x_real_time']:.0f}x real time, AprilTag <= "
+                 f"{t.get('apriltag_ms', 15.0):.0f} ms per image")
     return "\n".join(lines)
 
 
@@ -63,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         hand = HandModel.from_urdf(args.hand or DEFAULT_HAND_URDF)
         obj = ObjectModel.load(args.object)
-        report = run_bench(hand, obj, args.steps, args.recording)
+        report = run_bench(hand, obj, args.steps, args.recording, args.apriltag_recording)
     except (RecordingError, ValueError, OSError) as exc:
         print(f"graspstate bench: {exc}".replace("\n", " "), file=sys.stderr)
         return 2

@@ -362,3 +362,68 @@ def test_cost_grows_with_near_pairs_not_all_pairs(hand: HandModel,
     assert out["near_pairs"] >= 5 and out["contacts"] >= 3 and out["far_near_pairs"] == 0
     assert out["near_pairs"] < 0.5 * out["links"] * out["pieces"]
     assert out["far_median_us"] < 0.6 * out["median_us"], out
+
+
+def _in_fresh_thread(fn):  # type: ignore[no-untyped-def]
+    """``fn()`` run in a new thread: its per-thread tables (and remembered distances) are new."""
+    import threading
+    out = []
+    th = threading.Thread(target=lambda: out.append(fn()))
+    th.start()
+    th.join()
+    return out[0]
+
+
+def test_remembered_distances_never_change_the_result(hand: HandModel,
+                                                      shampoo: ObjectModel) -> None:
+    """The second lower bound (last distance minus the motion since) only skips pairs: along a
+    slow trajectory and after jumps, a warm table gives the cold table's and brute force's
+    answer, and at a repeated state it queries coal once per candidate link."""
+    import coal
+
+    q0, X0 = grasp_like_state(hand, shampoo)
+    rng = np.random.default_rng(21)
+    states = []
+    for k in range(30):  # slow motion, then three jumps (stale memories)
+        q = np.clip(q0 + 0.02 * np.sin(0.3 * k) + rng.normal(0, 1e-3, hand.nq),
+                    hand.q_lower, hand.q_upper)
+        states.append((q, fr.retract(X0, np.r_[rng.normal(0, 3e-4, 3), rng.normal(0, 3e-3, 3)])))
+    for _ in range(3):
+        states.append((np.clip(q0 + rng.normal(0, 0.15, hand.nq), hand.q_lower, hand.q_upper),
+                       fr.retract(X0, np.r_[rng.normal(0, 0.01, 3), rng.normal(0, 0.1, 3)])))
+
+    def run_all() -> list[ContactCandidates]:
+        ws = hand.new_workspace()
+        return [contacts_from_gjk(hand, ws, shampoo, X, q) for q, X in states]
+
+    warm = _in_fresh_thread(run_all)
+    for i, (q, X) in enumerate(states):
+        cold = _in_fresh_thread(lambda q=q, X=X: contacts_from_gjk(
+            hand, hand.new_workspace(), shampoo, X, q))
+        for name in ("link_index", "piece_index", "distance_m", "c_o_P", "c_f_P", "normal_P",
+                     "J"):
+            np.testing.assert_array_equal(getattr(warm[i], name), getattr(cold, name))
+        if i % 8 == 0 or i >= 30:
+            ref = _brute_force(hand, shampoo, X, q, 0.01)
+            assert sorted(warm[i].link_index.tolist()) == sorted(ref)
+
+    calls = []
+    real = coal.distance
+
+    def counting(*args):  # type: ignore[no-untyped-def]
+        calls.append(1)
+        return real(*args)
+
+    def twice() -> tuple[int, int, int]:
+        ws = hand.new_workspace()
+        coal.distance = counting
+        try:
+            first = len(contacts_from_gjk(hand, ws, shampoo, X0, q0))
+            n_first = len(calls)
+            contacts_from_gjk(hand, ws, shampoo, X0, q0)
+        finally:
+            coal.distance = real
+        return first, n_first, len(calls) - n_first
+
+    n_cands, n_cold, n_warm = _in_fresh_thread(twice)
+    assert n_warm == n_cands < n_cold, (n_cands, n_cold, n_warm)

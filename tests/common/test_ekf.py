@@ -295,3 +295,19 @@ def test_config_validates_and_reads_mappings(tmp_path: Path) -> None:
         EkfConfig(sigma_contact_m=0.0)
     assert EkfConfig(update_rate_hz=None).update_period_ns == 0
     assert EkfConfig(update_rate_hz=100.0).update_period_ns == 10_000_000
+
+
+def test_process_noise_is_cached_per_config_but_handed_out_fresh() -> None:
+    cfg = EkfConfig()
+    a = ekf.process_noise_diag(4, cfg)
+    expect = np.r_[np.full(3, cfg.sigma_pos_rw_m**2), np.full(3, cfg.sigma_rot_rw_rad**2),
+                   np.full(4, cfg.sigma_bias_rw_rad**2)]
+    np.testing.assert_array_equal(a, expect)
+    a[:] = -1.0  # the caller's own array: the cached one is untouched
+    np.testing.assert_array_equal(ekf.process_noise_diag(4, cfg), expect)
+    other = cfg.replace(sigma_pos_rw_m=2 * cfg.sigma_pos_rw_m)
+    assert ekf.process_noise_diag(4, other)[0] == pytest.approx(4 * expect[0])
+    s = ekf.initial_state(0, np.eye(4), 4, 0.01, 0.1, 0.1)
+    pred = ekf.predict(s, np.zeros(4), 0.5, None, other)
+    np.testing.assert_allclose(np.diag(pred.P) - np.diag(s.P),
+                               0.5 * ekf.process_noise_diag(4, other), rtol=1e-9)

@@ -281,8 +281,7 @@ def test_point_jacobian_matches_finite_differences(model: HandModel) -> None:
     h = 1e-6
     largest = 0.0
     for _ in range(12):
-        q = random_q(model, rng)
-        X = model.link_poses(q, ws)
+        X = model.link_poses(q := random_q(model, rng), ws)
         i = int(rng.integers(len(model.links)))
         p_F = model.links[i].center_F + rng.normal(size=3) * model.links[i].radius_m
         p_P = transform_points(X[i], p_F[None])[0]
@@ -424,3 +423,28 @@ def test_speed(hand: HandModel) -> None:
     us_poses, us_jac = (t1 - t0) / n * 1e6, (t2 - t1) / n * 1e6
     print(f"link_poses {us_poses:.1f} us ({len(hand.links)} links), point_jacobian {us_jac:.1f} us")
     assert us_poses < 200.0 and us_jac < 50.0
+
+
+def test_point_jacobians_batch_matches_single_and_finite_differences(model: HandModel) -> None:
+    """Batched Jacobians: bit for bit the per-point ones, and central differences."""
+    rng = np.random.default_rng(11)
+    ws, ws_fd, h = model.new_workspace(), model.new_workspace(), 1e-6
+    for _ in range(4):
+        X = model.link_poses(q := random_q(model, rng), ws)
+        links = rng.permutation(np.repeat(np.arange(len(model.links)), 2))
+        p_F = np.array([model.links[i].center_F + rng.normal(size=3) * model.links[i].radius_m
+                        for i in links])
+        p_P = np.einsum("nij,nj->ni", X[links, :3, :3], p_F) + X[links, :3, 3]
+        J = model.point_jacobians(ws, links, p_P)
+        assert J.shape == (len(links), 3, model.nq) and np.abs(J).max() > 1e-2
+        np.testing.assert_array_equal(J, [model.point_jacobian(ws, int(i), p)
+                                          for i, p in zip(links, p_P, strict=True)])
+        J_fd = np.empty_like(J)
+        for k in range(model.nq):
+            dq = h * np.eye(model.nq)[k]
+            Xp, Xm = model.link_poses(q + dq, ws_fd)[links], model.link_poses(q - dq, ws_fd)[links]
+            dX = (Xp - Xm) / (2 * h)
+            J_fd[:, :, k] = np.einsum("nij,nj->ni", dX[:, :3, :3], p_F) + dX[:, :3, 3]
+        np.testing.assert_allclose(J, J_fd, atol=1e-6)
+    with pytest.raises(ValueError):  # 2 links, 1 point
+        model.point_jacobians(ws, [0, 1], np.zeros((1, 3)))

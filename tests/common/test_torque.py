@@ -232,3 +232,28 @@ def test_sign_of_tau_from_a_simulated_finger(tmp_path: Path) -> None:
     assert res.forces_N[0, 0] > 0.0  # the tip pushes the wall along +x
     assert np.linalg.norm(res.forces_N[0]) == pytest.approx(np.linalg.norm(f6[:3]), rel=0.05)
     assert not torque_contact_forces(cands, -tau, force_threshold_N=1.0).in_cone[0]
+
+
+@pytest.mark.parametrize("n", [1, 3, 5, 8])
+def test_forces_equal_the_pseudo_inverse_with_its_cutoff(n: int) -> None:
+    """The LAPACK least-squares solve gives ``np.linalg.pinv(J^T, rcond) @ tau``, including
+    the cut of singular values at ``rcond * max`` on both sides of the cutoff."""
+    nq = 16
+    rng = np.random.default_rng(n)
+    U, _ = np.linalg.qr(rng.normal(size=(nq, nq)))
+    V, _ = np.linalg.qr(rng.normal(size=(3 * n, 3 * n)))
+    k = min(nq, 3 * n)
+    s = np.geomspace(2.0, 2e-5, k)  # spans 1e-3 * max: some kept, some cut
+    J_T = U[:, :k] @ np.diag(s) @ V[:, :k].T  # (nq, 3n)
+    J = J_T.T.reshape(n, 3, nq)
+    cands = ContactCandidates(np.arange(n), np.zeros(n, int), np.zeros((n, 3)),
+                              np.zeros((n, 3)), np.tile([0.0, 0.0, 1.0], (n, 1)), np.zeros(n), J)
+    tau = rng.normal(size=nq)
+    for rcond in (1e-3, 1e-2, 0.3):
+        ref = (np.linalg.pinv(J_T, rcond=rcond) @ tau).reshape(-1, 3)
+        got = contact_forces(cands, tau, rcond=rcond)
+        np.testing.assert_allclose(got, ref, atol=1e-10 * max(1.0, np.abs(ref).max()))
+    bad = tau.copy()
+    bad[0] = np.nan  # not for LAPACK: numpy's answer, as before (NaN forces)
+    np.testing.assert_array_equal(contact_forces(cands, bad),
+                                  (np.linalg.pinv(J_T, rcond=1e-3) @ bad).reshape(-1, 3))
