@@ -36,6 +36,8 @@ Rotations
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -52,31 +54,41 @@ def skew(v: ArrayLike) -> F64:
 
 def so3_exp(w: ArrayLike) -> F64:
     """Rotation matrix of the rotation vector ``w`` (rad), Rodrigues' formula."""
-    w = np.asarray(w, dtype=float)
-    th = float(np.linalg.norm(w))
-    K = skew(w)
-    if th < 1e-8:
-        return np.eye(3) + K + 0.5 * K @ K
-    return np.eye(3) + np.sin(th) / th * K + (1.0 - np.cos(th)) / th**2 * K @ K
+    # Scalar math on Python floats: this runs several times per fusion step, and numpy's
+    # per-call overhead on 3-vectors dominates its cost.
+    x, y, z = np.asarray(w, dtype=float).tolist()
+    th2 = x * x + y * y + z * z
+    if th2 < 1e-16:
+        a, b = 1.0, 0.5  # sin(th)/th and (1 - cos(th))/th^2 to second order
+    else:
+        th = math.sqrt(th2)
+        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
+    return np.array([
+        [1.0 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y],
+        [b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x],
+        [b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y)],
+    ])
 
 
 def so3_log(R: ArrayLike) -> F64:
     """Rotation vector (rad) of the rotation matrix ``R``; the inverse of :func:`so3_exp`."""
     R = np.asarray(R, dtype=float)
-    c = np.clip((np.trace(R) - 1.0) * 0.5, -1.0, 1.0)
-    th = float(np.arccos(c))
-    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+    c = min(1.0, max(-1.0, (r00 + r11 + r22 - 1.0) * 0.5))
+    th = math.acos(c)
+    v = (r21 - r12, r02 - r20, r10 - r01)
     if th < 1e-6:
-        return 0.5 * v
+        return np.array([0.5 * v[0], 0.5 * v[1], 0.5 * v[2]])
     if np.pi - th < 1e-4:
         # Near pi the antisymmetric part vanishes: (R + R^T)/2 = cos(th) I + (1 - cos(th)) a a^T.
         A = (0.5 * (R + R.T) - c * np.eye(3)) / (1.0 - c)
         k = int(np.argmax(np.diag(A)))
         axis = A[:, k] / np.sqrt(max(A[k, k], _EPS))
-        if axis @ v < 0.0:
+        if axis @ np.array(v) < 0.0:
             axis = -axis
         return th * axis / np.linalg.norm(axis)
-    return th / (2.0 * np.sin(th)) * v
+    f = th / (2.0 * math.sin(th))
+    return np.array([f * v[0], f * v[1], f * v[2]])
 
 
 def pose(R: ArrayLike, p: ArrayLike) -> F64:
@@ -184,11 +196,18 @@ def retract(X: ArrayLike, delta: ArrayLike) -> F64:
     """Apply the EKF's pose error ``delta = (dp, dtheta)`` (6,) to ``X``: see the module text."""
     X = np.asarray(X, dtype=float)
     delta = np.asarray(delta, dtype=float)
-    return pose(so3_exp(delta[3:]) @ X[:3, :3], X[:3, 3] + delta[:3])
+    out = np.empty((4, 4))
+    out[:3, :3] = so3_exp(delta[3:]) @ X[:3, :3]
+    out[:3, 3] = X[:3, 3] + delta[:3]
+    out[3] = (0.0, 0.0, 0.0, 1.0)
+    return out
 
 
 def local_delta(X_ref: ArrayLike, X: ArrayLike) -> F64:
     """The ``delta`` with ``retract(X_ref, delta) == X``."""
     X_ref = np.asarray(X_ref, dtype=float)
     X = np.asarray(X, dtype=float)
-    return np.concatenate([X[:3, 3] - X_ref[:3, 3], so3_log(X[:3, :3] @ X_ref[:3, :3].T)])
+    out = np.empty(6)
+    out[:3] = X[:3, 3] - X_ref[:3, 3]
+    out[3:] = so3_log(X[:3, :3] @ X_ref[:3, :3].T)
+    return out
