@@ -66,6 +66,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from graspstate.common.estimation.torque import TorqueConfig
+
 
 class MeasurementModel(enum.Enum):
     """How a contact constrains the state (Pfanne et al., Eq. 9 and 16).
@@ -183,6 +185,14 @@ class EkfConfig:
     def update_period_ns(self) -> int:
         """Smallest time between two fusion steps (ns); 0 = every joint state."""
         return 0 if self.update_rate_hz is None else round(1e9 / self.update_rate_hz)
+
+    def torque_config(self) -> TorqueConfig:
+        """The torque stage's parameters (shared with the torque service, so that a distributed
+        run selects the same torque contacts as the in-process estimator)."""
+        return TorqueConfig(friction_angle_rad=self.friction_angle_rad,
+                            force_threshold_N=self.force_threshold_N,
+                            nearest_per_chain=self.torque_nearest_per_chain,
+                            touch_distance_m=self.touch_distance_m)
 
     def replace(self, **changes: Any) -> EkfConfig:
         """A copy with some fields changed (validated again)."""

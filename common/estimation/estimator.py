@@ -53,7 +53,7 @@ from graspstate.common import frames as fr
 from graspstate.common.estimation import ekf
 from graspstate.common.estimation.config import EkfConfig
 from graspstate.common.estimation.contacts import contacts_from_gjk
-from graspstate.common.estimation.torque import torque_contact_forces
+from graspstate.common.estimation.torque import finger_chains, infer_torque_contacts
 from graspstate.common.log import get_logger
 from graspstate.common.messages import GraspEstimate, JointState, Pose, SceneInit
 
@@ -137,11 +137,8 @@ class GraspEKF:
         self.contact_messages = contact_messages  # False: estimates without contacts (faster)
         self._ws = hand.new_workspace()
         self._names = list(hand.joint_names)
-        # Chain of each link: the first joint from the root that moves it (-1: none does).
-        model = hand.pin_model
-        parents = [model.frames[lk.frame_id].parentJoint for lk in hand.links]
-        # supports[j] lists the joints from the root (0, the universe) to joint j
-        self._chain = np.array([model.supports[j][1] if j > 0 else -1 for j in parents])
+        # The finger of each link (-1: palm/trunk), for the torque stage and the prediction.
+        self._chain = finger_chains(hand)
         self._X_init = fr.pose(fr.matrix_from_quat_wxyz(scene_init.X_PO_init.quat_wxyz),
                                scene_init.X_PO_init.p_m)
         self._state: ekf.EkfState | None = None
@@ -234,20 +231,6 @@ class GraspEKF:
         return contacts_from_gjk(self.hand, self._ws, self.obj, state.X_PO,
                                  q_meas - state.bias_rad, max_distance_m=self.config.max_distance_m)
 
-    def _torque_candidates(self, cands: Any) -> NDArray[np.bool_]:
-        """Which candidates the torque stage sees: the penetrating ones and, per chain, the
-        nearest of the others (with several candidates on one finger the pseudo-inverse spreads
-        the force over all of them and makes false contacts)."""
-        d = np.asarray(cands.distance_m)
-        keep = d < self.config.touch_distance_m
-        chains = self._chain[np.asarray(cands.link_index)]
-        for c in np.unique(chains[~keep]):
-            if c < 0:
-                continue  # a link no joint moves: torques say nothing about it
-            idx = np.flatnonzero((chains == c) & ~keep)
-            keep[idx[np.argmin(d[idx])]] = True
-        return keep
-
     def select_contacts(self, cands: Any, tau: F64 | None,
                         flags: list[str] | None = None) -> tuple[Any, F64 | None]:
         """The mode's contacts among ``cands`` and their torque forces (N, (k, 3), or None):
@@ -260,15 +243,9 @@ class GraspEKF:
             if tau is None:
                 flags.append("no_torque")
             else:
-                seen = self._torque_candidates(cands) if self.config.torque_nearest_per_chain \
-                    else np.ones(len(mask), dtype=bool)
-                sub = cands if seen.all() else cands.select(seen)
-                res = torque_contact_forces(sub, tau,
-                                            friction_angle_rad=self.config.friction_angle_rad,
-                                            force_threshold_N=self.config.force_threshold_N)
-                all_forces = np.zeros((len(mask), 3))
-                all_forces[seen] = res.forces_N
-                mask[np.flatnonzero(seen)[np.asarray(res.accepted, dtype=bool)]] = True
+                accepted, all_forces = infer_torque_contacts(
+                    cands, tau, self._chain, self.config.torque_config())
+                mask |= accepted
                 forces = all_forces[mask]
         return cands.select(mask), forces
 
@@ -341,10 +318,8 @@ class GraspEKF:
                  for li, pi in zip(used.link_index, used.piece_index, strict=True)]
         if any(k is None for k in order):
             return None
-        mask = np.zeros(len(cands.distance_m), dtype=bool)
-        mask[order] = True
-        # Row order is irrelevant to the update (h and H come from the same candidates).
-        return cands.select(mask)
+        # In the order of ``used``: the per-contact noise and gates are aligned with it.
+        return cands.select(np.array(order, dtype=int))
 
     def _estimate(self, stamp_ns: int, used: Any, forces: F64 | None,
                   flags: list[str]) -> GraspEstimate:

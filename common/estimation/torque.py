@@ -29,6 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import lapack
 
 from graspstate.common.estimation.contacts import ContactCandidates
+from graspstate.common.models.hand import HandModel
 
 F64 = NDArray[np.float64]
 B = NDArray[np.bool_]
@@ -39,8 +40,14 @@ class TorqueConfig:
     """Parameters of the torque contact test."""
 
     friction_angle_rad: float = math.radians(45.0)  # half-angle of the friction cone
-    force_threshold_N: float = 5.0  # a force must be larger than this to count
+    # A force must be larger than this to count. The paper's 5 N accepted 31 % of the
+    # non-touching candidates at the true state on the project hand; see docs/results.md.
+    force_threshold_N: float = 8.0
     rcond: float = 1e-3  # relative singular value cut-off of the pseudo-inverse of J^T
+    # Which candidates the stage sees: all penetrating ones (d < touch_distance_m) and, with
+    # nearest_per_chain, only the nearest other one per finger (else every candidate).
+    nearest_per_chain: bool = True
+    touch_distance_m: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.friction_angle_rad <= math.pi / 2:
@@ -112,7 +119,8 @@ def torque_contact_forces(
     rcond: float = 1e-3,
 ) -> TorqueContactResult:
     """Forces from the measured torques ``tau_Nm`` (nq,) and the friction-cone and threshold
-    tests of each candidate (see the module text for the signs)."""
+    tests of each candidate (see the module text for the signs). The keyword defaults are the
+    paper's; the estimator and the torque service pass :class:`TorqueConfig` (8 N by default)."""
     forces = contact_forces(cands, tau_Nm, rcond=rcond)
     mag = np.sqrt(np.einsum("ij,ij->i", forces, forces))
     # Inward component >= |f| cos(angle) <=> angle to -normal <= friction angle; zero forces fail.
@@ -120,3 +128,59 @@ def torque_contact_forces(
     in_cone = (mag > 0.0) & (inward >= mag * math.cos(friction_angle_rad))
     above = mag > force_threshold_N
     return TorqueContactResult(forces, in_cone, above, in_cone & above)
+
+
+def finger_chains(hand: HandModel) -> NDArray[np.int64]:
+    """Per entry of ``hand.links``, the finger it belongs to: the id of the first joint below the
+    first branching point of the kinematic tree on its way from the root (so a wrist above the
+    fingers belongs to no finger); -1 for links on the trunk (palm, wrist). Any URDF."""
+    model = hand.pin_model
+    children = np.zeros(model.njoints, dtype=int)
+    for j in range(1, model.njoints):
+        children[model.parents[j]] += 1
+    chains = []
+    for link in hand.links:
+        joint = model.frames[link.frame_id].parentJoint
+        chain = -1
+        for k in list(model.supports[joint])[1:]:  # from the root outwards
+            if children[model.parents[k]] > 1:
+                chain = int(k)
+                break
+        chains.append(chain)
+    return np.array(chains, dtype=np.int64)
+
+
+def torque_candidate_mask(cands: ContactCandidates, chains: NDArray[np.int64],
+                          touch_distance_m: float = 0.0) -> B:
+    """Which candidates the torque stage sees: the penetrating ones (``d < touch_distance_m``)
+    and, per finger (``chains`` from :func:`finger_chains`), the nearest of the others. With
+    several candidates on one finger the pseudo-inverse spreads its force over all of them and
+    reports false contacts."""
+    d = np.asarray(cands.distance_m)
+    keep = d < touch_distance_m
+    link_chain = chains[np.asarray(cands.link_index, dtype=int)]
+    for c in np.unique(link_chain[~keep]):
+        if c < 0:
+            continue  # a trunk link: the finger torques say nothing about it
+        idx = np.flatnonzero((link_chain == c) & ~keep)
+        keep[idx[np.argmin(d[idx])]] = True
+    return keep
+
+
+def infer_torque_contacts(cands: ContactCandidates, tau_Nm: ArrayLike,
+                          chains: NDArray[np.int64] | None, config: TorqueConfig) -> tuple[B, F64]:
+    """The torque stage as both the estimator and the torque service run it: the accepted mask
+    over all ``cands`` (n,) and the forces (n, 3) N (zero for candidates the stage did not see).
+    ``chains`` None: every candidate is seen."""
+    n = len(cands)
+    seen = np.ones(n, dtype=bool)
+    if config.nearest_per_chain and chains is not None:
+        seen = torque_candidate_mask(cands, chains, config.touch_distance_m)
+    sub = cands if seen.all() else cands.select(seen)
+    res = torque_contact_forces(sub, tau_Nm, friction_angle_rad=config.friction_angle_rad,
+                                force_threshold_N=config.force_threshold_N, rcond=config.rcond)
+    accepted = np.zeros(n, dtype=bool)
+    accepted[np.flatnonzero(seen)[np.asarray(res.accepted, dtype=bool)]] = True
+    forces = np.zeros((n, 3))
+    forces[seen] = res.forces_N
+    return accepted, forces

@@ -12,10 +12,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from graspstate.common import messages
+from graspstate.common.estimation.config import EkfConfig
 from graspstate.common.estimation.contacts import ContactCandidates
 from graspstate.common.estimation.torque import (
     TorqueConfig,
     TorqueContactResult,
+    finger_chains,
+    infer_torque_contacts,
     torque_contact_forces,
 )
 from graspstate.common.models.hand import HandModel
@@ -24,27 +27,43 @@ F64 = NDArray[np.float64]
 
 
 class TorqueCore:
-    """Torque contacts with the thresholds of ``config``."""
+    """Torque contacts with the thresholds of ``config``; ``chains`` (from
+    :func:`~graspstate.common.estimation.torque.finger_chains`) restricts the stage to the
+    penetrating candidates plus the nearest other one per finger, as the estimator does
+    (:meth:`for_hand` builds exactly the estimator's stage)."""
 
-    def __init__(self, config: TorqueConfig | None = None) -> None:
+    def __init__(self, config: TorqueConfig | None = None,
+                 chains: NDArray[np.int64] | None = None) -> None:
         self.config = config or TorqueConfig()
+        self.chains = chains
 
-    def evaluate(self, cands: ContactCandidates, tau_Nm: ArrayLike) -> TorqueContactResult:
-        """Forces (n, 3) N and the per-candidate tests for the measured torques ``tau_Nm`` (nq,).
+    @classmethod
+    def for_hand(cls, hand: HandModel, config: EkfConfig | None = None) -> TorqueCore:
+        """The torque stage of the estimator with ``config`` (default :class:`EkfConfig`)."""
+        return cls((config or EkfConfig()).torque_config(), finger_chains(hand))
 
-        Raises ``ValueError`` when ``tau_Nm`` is not nq finite values.
-        """
+    def _check(self, cands: ContactCandidates, tau_Nm: ArrayLike) -> F64:
         tau = np.asarray(tau_Nm, dtype=float)
         if tau.shape != (cands.nq,) or not np.all(np.isfinite(tau)):
             raise ValueError(f"tau_Nm must be {cands.nq} finite values, got shape {tau.shape}")
+        return tau
+
+    def evaluate(self, cands: ContactCandidates, tau_Nm: ArrayLike) -> TorqueContactResult:
+        """Forces (n, 3) N and the per-candidate tests over all ``cands`` (no per-finger
+        selection) for the measured torques ``tau_Nm`` (nq,).
+
+        Raises ``ValueError`` when ``tau_Nm`` is not nq finite values.
+        """
+        tau = self._check(cands, tau_Nm)
         c = self.config
         return torque_contact_forces(cands, tau, friction_angle_rad=c.friction_angle_rad,
                                      force_threshold_N=c.force_threshold_N, rcond=c.rcond)
 
     def infer(self, cands: ContactCandidates, tau_Nm: ArrayLike) -> tuple[ContactCandidates, F64]:
         """The accepted candidates and their forces (m, 3) N (force of the link on the object)."""
-        res = self.evaluate(cands, tau_Nm)
-        return cands.select(res.accepted), res.forces_N[res.accepted]
+        accepted, forces = infer_torque_contacts(cands, self._check(cands, tau_Nm), self.chains,
+                                                 self.config)
+        return cands.select(accepted), forces[accepted]
 
     def to_message(self, accepted: ContactCandidates, forces_N: ArrayLike, hand: HandModel,
                    stamp_ns: int, seq: int) -> messages.TorqueContacts:

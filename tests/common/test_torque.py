@@ -14,14 +14,18 @@ import pytest
 
 from graspstate.common import frames as fr
 from graspstate.common import messages
+from graspstate.common.estimation.config import EkfConfig
 from graspstate.common.estimation.contacts import ContactCandidates, contacts_from_gjk
+from graspstate.common.estimation.estimator import GraspEKF, Mode
 from graspstate.common.estimation.torque import (
     TorqueConfig,
     contact_forces,
+    finger_chains,
     torque_contact_forces,
 )
 from graspstate.common.models.hand import DEFAULT_HAND_URDF, HandModel
 from graspstate.common.models.objects import ObjectModel
+from graspstate.services.kinematics.core import KinematicsCore, grasp_like_state
 from graspstate.services.torque.core import TorqueCore
 from tests.common.grasp_scenes import write_box_object
 
@@ -162,7 +166,7 @@ def test_torque_core_messages(hand: HandModel) -> None:
                     _pushing(normals[2], 0.1, 7.0, rng)])  # the second is outside the cone
     tau = sum(J.T @ f for (_, _, J), f in zip(tips, lam, strict=True))
     cands = _candidates(hand, tips, normals)
-    core = TorqueCore()
+    core = TorqueCore(TorqueConfig(force_threshold_N=5.0))  # the paper's threshold
     contact_set = messages.ContactSet(stamp_ns=5, contacts=cands.to_messages(hand), nq=hand.nq)
     out = core.infer_message(messages.decode(messages.ContactSet,
                                              messages.encode(contact_set)), tau, hand, 5, 1)
@@ -257,3 +261,75 @@ def test_forces_equal_the_pseudo_inverse_with_its_cutoff(n: int) -> None:
     bad[0] = np.nan  # not for LAPACK: numpy's answer, as before (NaN forces)
     np.testing.assert_array_equal(contact_forces(cands, bad),
                                   (np.linalg.pinv(J_T, rcond=1e-3) @ bad).reshape(-1, 3))
+
+
+# --------------------------------------------------------------------------------------------
+# Fingers of any URDF, and one torque stage for the estimator and the torque service
+# --------------------------------------------------------------------------------------------
+
+_WRIST_HAND = f"""<robot name="wristed">
+  <link name="base">{_INERTIAL}</link>
+  <link name="palm">{_INERTIAL}<collision><geometry><box size="0.06 0.06 0.02"/></geometry>
+    </collision></link>
+  <joint name="wrist" type="revolute"><parent link="base"/><child link="palm"/>
+    <axis xyz="0 1 0"/><limit lower="-1" upper="1" effort="5" velocity="1"/></joint>
+""" + "".join(f"""
+  <link name="{f}_1">{_INERTIAL}<collision><origin xyz="0.02 0 0"/>
+    <geometry><box size="0.04 0.01 0.01"/></geometry></collision></link>
+  <link name="{f}_2">{_INERTIAL}<collision><origin xyz="0.02 0 0"/>
+    <geometry><box size="0.04 0.01 0.01"/></geometry></collision></link>
+  <joint name="{f}_j1" type="revolute"><parent link="palm"/><child link="{f}_1"/>
+    <origin xyz="0.03 {y} 0"/><axis xyz="0 1 0"/><limit lower="-2" upper="2" effort="5"
+    velocity="1"/></joint>
+  <joint name="{f}_j2" type="revolute"><parent link="{f}_1"/><child link="{f}_2"/>
+    <origin xyz="0.04 0 0"/><axis xyz="0 1 0"/><limit lower="-2" upper="2" effort="5"
+    velocity="1"/></joint>""" for f, y in (("a", -0.02), ("b", 0.02))) + "\n</robot>\n"
+
+
+def test_finger_chains_of_any_urdf(hand: HandModel, tmp_path) -> None:
+    chains = finger_chains(hand)
+    names = [link.name for link in hand.links]
+    assert chains[names.index("palm")] == -1
+    fingers = {}
+    for name, c in zip(names, chains, strict=True):
+        if name != "palm":
+            fingers.setdefault(c, set()).add(name.split("_")[0])
+    # one chain per finger, each holding the links of exactly one finger
+    assert len(fingers) == 4 and all(len(v) == 1 for v in fingers.values())
+    # A wrist joint above the fingers belongs to no finger.
+    path = tmp_path / "wristed.urdf"
+    path.write_text(_WRIST_HAND)
+    wristed = HandModel.from_urdf(path)
+    by_name = dict(zip([lk.name for lk in wristed.links], finger_chains(wristed), strict=True))
+    assert by_name["palm"] == -1
+    assert by_name["a_1"] == by_name["a_2"] != by_name["b_1"] == by_name["b_2"]
+    assert -1 not in (by_name["a_1"], by_name["b_1"])
+
+
+def test_torque_core_for_hand_matches_the_estimator() -> None:
+    hand = HandModel.from_urdf(DEFAULT_HAND_URDF)
+    obj = ObjectModel.load("shampoo")
+    q, X_PO = grasp_like_state(hand, obj)
+    cands = KinematicsCore(hand, obj).candidates(X_PO, q)
+    assert len(cands) >= 4
+    scene = messages.example(messages.SceneInit)
+    ekf = GraspEKF(hand, obj, scene, Mode.JOINTS_TORQUE, EkfConfig())
+    core = TorqueCore.for_hand(hand)
+    rng = np.random.default_rng(8)
+    agreed = 0
+    for _ in range(20):
+        # Pushes of 6-20 N along the inward normals of the gap candidates, plus joint noise.
+        gap_c = np.flatnonzero(np.asarray(cands.distance_m) >= 0.0)
+        push = -cands.normal_P[gap_c] * rng.uniform(6.0, 20.0, size=(len(gap_c), 1))
+        tau = np.einsum("kij,ki->j", cands.J[gap_c], push) + rng.normal(size=hand.nq) * 0.2
+        used, forces = ekf.select_contacts(cands, tau)
+        accepted, core_forces = core.infer(cands, tau)
+        used_links = [int(li) for li in used.link_index]
+        # Every contact the service accepts is one the estimator uses, with the same force ...
+        for li, f in zip(accepted.link_index, core_forces, strict=True):
+            np.testing.assert_allclose(forces[used_links.index(int(li))], f, atol=1e-12)
+        # ... and every contact with a gap the estimator uses came from the torque stage.
+        gap_used = {li for li, d in zip(used_links, used.distance_m, strict=True) if d >= 0.0}
+        assert gap_used <= {int(li) for li in accepted.link_index}
+        agreed += len(accepted)
+    assert agreed > 0, "no torque contact was accepted: the comparison proved nothing"
