@@ -128,9 +128,14 @@ class RecordingWriter:
         except OSError as exc:
             raise RecordingError(f"{self.path}: cannot create: {exc.strerror}") from exc
         self._fsync = fsync
-        stream = FlushingFile(self._file, fsync) if flush_every_chunk else self._file
-        self._writer = Writer(stream, chunk_size=chunk_size, compression=_COMPRESSION[compression])
-        self._writer.start(profile="", library=f"graspstate; {LIBRARY_IDENTIFIER}")
+        try:
+            stream = FlushingFile(self._file, fsync) if flush_every_chunk else self._file
+            self._writer = Writer(stream, chunk_size=chunk_size,
+                                  compression=_COMPRESSION[compression])
+            self._writer.start(profile="", library=f"graspstate; {LIBRARY_IDENTIFIER}")
+        except BaseException:
+            self._file.close()  # no object is returned to close it later
+            raise
         self._schema_ids: dict[str, int] = {}
         self._channels: dict[str, tuple[int, type[Message] | None]] = {}
         self._closed = False
@@ -297,9 +302,16 @@ class RecordingReader:
         if self._times is not None:
             return self._times
         times: dict[int, list[int]] = {}
+        size = os.path.getsize(self.path)
         with open(self.path, "rb") as f:
             for ref in self._chunks:
                 if ref.index_length:
+                    if not 0 <= ref.index_offset <= ref.index_offset + ref.index_length <= size:
+                        # a damaged summary: do not try to read gigabytes past the end
+                        raise RecordingError(
+                            f"{self.path}: corrupt chunk index: message index at byte "
+                            f"{ref.index_offset} + {ref.index_length} lies past the file end "
+                            f"({size} bytes)")
                     f.seek(ref.index_offset)
                     try:
                         found = index_times(f.read(ref.index_length))

@@ -5,7 +5,7 @@ Times one fusion step (predict + contacts + update, ``joints+torque``) of the pr
 object (default: the shampoo, the most convex pieces) at a grasp-like state, split into its
 parts, the offline replay speed of ``joints+torque`` on a shipped recording (or a synthetic
 one), and the AprilTag detection per camera image (``--apriltag-recording``, default the shipped
-ketchup recording). See :mod:`graspstate.common.benchmark`. Targets (reported, not enforced):
+ketchup recording). See :mod:`graspstate.benchmark`. Targets (reported, not enforced):
 step p99 <= 1 ms, replay >= 20x real time, AprilTag <= 15 ms per 640x480 image.
 """
 
@@ -64,7 +64,7 @@ def format_report(r: dict[str, Any]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from graspstate.common.benchmark import run_bench
+    from graspstate.benchmark import run_bench
     from graspstate.common.models.hand import DEFAULT_HAND_URDF, HandModel
     from graspstate.common.models.objects import ObjectModel
 

@@ -62,25 +62,26 @@ def run(args: argparse.Namespace) -> int:
         log.error("%s", exc)
         return 2
     flag = transport.ShutdownFlag().install()
-    with transport.service_session(args) as session, \
-            transport.declare_health(session, args.namespace, "player"):
+    with transport.service_session(args) as session:
+        # Publishers first, then the token (see graspstate.common.transport).
         pubs = {k: transport.declare_publisher(session, t, block=True) for k, t in targets.items()}
-        missing = transport.wait_for_tokens(session, tokens, args.wait_timeout, stop=flag)
-        if flag.is_set():
-            return 0
-        if missing:
-            log.error("no liveliness token after %.1f s on: %s", args.wait_timeout,
-                      ", ".join(missing))
-            return 1
-        _wait_matched(pubs, args.wait_matched, flag)
-        passes = sent = 0
-        while not flag.is_set():
-            sent += _play_pass(reader, keys, pubs, args.speed, flag)
-            passes += 1
-            if not args.loop:
-                break
-        log.info("published %d messages on %d keys in %d pass(es)%s", sent, len(keys), passes,
-                 " (stopped)" if flag.is_set() else "")
+        with transport.declare_health(session, args.namespace, "player"):
+            missing = transport.wait_for_tokens(session, tokens, args.wait_timeout, stop=flag)
+            if flag.is_set():
+                return 0
+            if missing:
+                log.error("no liveliness token after %.1f s on: %s", args.wait_timeout,
+                          ", ".join(missing))
+                return 1
+            _wait_matched(pubs, args.wait_matched, flag)
+            passes = sent = 0
+            while not flag.is_set():
+                sent += _play_pass(reader, keys, pubs, args.speed, flag)
+                passes += 1
+                if not args.loop:
+                    break
+            log.info("published %d messages on %d keys in %d pass(es)%s", sent, len(keys), passes,
+                     " (stopped)" if flag.is_set() else "")
     return 0
 
 

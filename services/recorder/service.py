@@ -14,12 +14,14 @@ Liveliness: ``NS/health/recorder``, declared after the subscribers: a peer that 
 is already being recorded.
 
 Invalid payloads are counted and skipped (logged once per key), never a crash; the counts are
-logged at exit. Exit code 0, or 1 if writing failed (e.g. disk full), 2 on bad arguments.
+logged at exit. Exit code 0, or 1 if writing failed (e.g. disk full), 2 on bad arguments or if
+the session cannot open (e.g. the listen port is in use: OUT is then left untouched).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 
 import zenoh
@@ -53,11 +55,30 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError("--keys: no key expression given")
         if args.chunk_size <= 0:
             raise ValueError(f"--chunk-size is {args.chunk_size}, expected > 0")
-        writer = RecordingWriter(args.output, chunk_size=args.chunk_size,
-                                 compression=args.compression, flush_every_chunk=True)
-    except (OSError, ValueError) as exc:
+    except ValueError as exc:
         log.error("%s", exc)
         return 2
+    # The session first: the writer replaces OUT, which must survive e.g. a listen port in use.
+    try:
+        session = transport.open_session(args)
+    except zenoh.ZError as exc:
+        detail = " ".join(str(exc).split())
+        log.error("cannot open the Zenoh session (listen %s, connect %s): %s",
+                  ",".join(args.listen) or "-", ",".join(args.connect) or "-", detail)
+        return 2
+    with contextlib.closing(session):  # closing also undeclares everything declared on it
+        try:
+            writer = RecordingWriter(args.output, chunk_size=args.chunk_size,
+                                     compression=args.compression, flush_every_chunk=True)
+        except (OSError, ValueError) as exc:
+            log.error("%s", exc)
+            return 2
+        return _record(args, session, patterns, writer)
+
+
+def _record(args: argparse.Namespace, session: zenoh.Session, patterns: list[str],
+            writer: RecordingWriter) -> int:
+    """Subscribe, hold the health token until SIGINT/SIGTERM (or a failed disk), close the file."""
     flag = transport.ShutdownFlag().install()
     recorder = SampleRecorder(writer, on_error=flag.set)  # a failed disk stops the service
 
@@ -71,15 +92,14 @@ def run(args: argparse.Namespace) -> int:
                     encoding=zenoh.Encoding.APPLICATION_JSON)
 
     try:
-        with transport.service_session(args) as session:
-            subs = [session.declare_subscriber(p, on_sample) for p in patterns]
-            stats_key = transport.key(args.namespace, STATS_SUFFIX)
-            subs.append(session.declare_queryable(stats_key, on_stats_query))
-            with transport.declare_health(session, args.namespace, "recorder"):
-                log.info("recording %s to %s", ", ".join(patterns), args.output)
-                transport.wait_for_shutdown(flag)
-            for sub in subs:  # no sample after this, so the queue's end is final
-                sub.undeclare()
+        subs = [session.declare_subscriber(p, on_sample) for p in patterns]
+        stats_key = transport.key(args.namespace, STATS_SUFFIX)
+        subs.append(session.declare_queryable(stats_key, on_stats_query))
+        with transport.declare_health(session, args.namespace, "recorder"):
+            log.info("recording %s to %s", ", ".join(patterns), args.output)
+            transport.wait_for_shutdown(flag)
+        for sub in subs:  # no sample after this, so the queue's end is final
+            sub.undeclare()
     finally:
         log.info("closed %s: %s", args.output, recorder.close().summary())
     return 1 if recorder.error is not None else 0

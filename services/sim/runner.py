@@ -10,6 +10,7 @@ Keys written (namespace ``graspstate`` by default), with their message types:
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -53,8 +54,9 @@ def run_to_recording(scenario_name: str, out: Path, config: SimConfig,
     count = 0
     next_report = 0
     every_steps = max(1, round(progress_every_s * sim.n_steps / config.duration_s))
-    with RecordingWriter(out) as writer:
-        for key, msg in sim.messages():
+    # closing(): if a write raises, the generator's finally still closes the renderer.
+    with RecordingWriter(out) as writer, contextlib.closing(sim.messages()) as stream:
+        for key, msg in stream:
             writer.write(key, msg)
             count += 1
             if observer is not None:

@@ -355,13 +355,37 @@ def test_kinematics_core_rejects_bad_input(hand: HandModel, shampoo: ObjectModel
 
 def test_cost_grows_with_near_pairs_not_all_pairs(hand: HandModel,
                                                   shampoo: ObjectModel) -> None:
-    """With the object out of reach no pair reaches coal: far calls cost a fraction of a grasp."""
+    """With the object out of reach no pair reaches coal; at a grasp only near pairs do. Counted
+    in coal distance queries, not timed (speed is measured by ``graspstate bench``)."""
+    import coal
+
     assert len(shampoo.pieces) >= 10 and hand.nq == 16
     q, X_PO = grasp_like_state(hand, shampoo)
-    out = bench_contacts(hand, shampoo, n=150, q_rad=q, X_PO=X_PO)
+    out = bench_contacts(hand, shampoo, n=1, q_rad=q, X_PO=X_PO)
     assert out["near_pairs"] >= 5 and out["contacts"] >= 3 and out["far_near_pairs"] == 0
     assert out["near_pairs"] < 0.5 * out["links"] * out["pieces"]
-    assert out["far_median_us"] < 0.6 * out["median_us"], out
+    X_far = X_PO.copy()
+    X_far[:3, 3] += [1.0, 0.0, 0.0]
+    calls = []
+    real = coal.distance
+
+    def counting(*args):  # type: ignore[no-untyped-def]
+        calls.append(1)
+        return real(*args)
+
+    def queries(X: np.ndarray) -> int:
+        """coal queries of one call on a cold workspace (run in a fresh thread: cold tables)."""
+        n0 = len(calls)
+        coal.distance = counting
+        try:
+            contacts_from_gjk(hand, hand.new_workspace(), shampoo, X, q)
+        finally:
+            coal.distance = real
+        return len(calls) - n0
+
+    n_far = _in_fresh_thread(lambda: queries(X_far))
+    n_near = _in_fresh_thread(lambda: queries(X_PO))
+    assert n_far == 0 and 0 < n_near < 0.5 * out["all_pairs"], (n_far, n_near, out)
 
 
 def _in_fresh_thread(fn):  # type: ignore[no-untyped-def]

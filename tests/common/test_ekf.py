@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from graspstate.benchmark import grasp_like_state
 from graspstate.common import frames as fr
-from graspstate.common.benchmark import grasp_like_state
 from graspstate.common.estimation import ekf
 from graspstate.common.estimation.config import EkfConfig, MeasurementModel
 from graspstate.common.estimation.contacts import ContactCandidates, contacts_from_gjk
@@ -21,8 +21,6 @@ from tests.common.grasp_scenes import (
     write_box_object,
     write_parallel_gripper,
 )
-
-rng = np.random.default_rng(11)
 
 
 @pytest.fixture(scope="module")
@@ -83,7 +81,8 @@ def test_box_between_parallel_fingers_resolves_penetration(scenes, model) -> Non
     assert s.P[1, 1] < 0.01 * s0.P[1, 1]  # and now known
 
 
-def _rigid_candidates(n: int, m: int, p_PO: np.ndarray) -> tuple[ContactCandidates, np.ndarray]:
+def _rigid_candidates(n: int, m: int, p_PO: np.ndarray,
+                      rng: np.random.Generator) -> tuple[ContactCandidates, np.ndarray]:
     """Candidates whose Jacobians move every point as one rigid body: ``J_i = A_i M``."""
     c = p_PO + rng.normal(scale=0.03, size=(n, 3))
     nrm = rng.normal(size=(n, 3))
@@ -98,8 +97,9 @@ def _rigid_candidates(n: int, m: int, p_PO: np.ndarray) -> tuple[ContactCandidat
 
 
 def test_predict_moves_object_with_rigidly_moving_contacts() -> None:
+    rng = np.random.default_rng(11)
     X = fr.pose(fr.so3_exp([0.3, -0.2, 0.5]), [0.05, -0.01, 0.04])
-    cands, M = _rigid_candidates(4, 7, X[:3, 3])
+    cands, M = _rigid_candidates(4, 7, X[:3, 3], rng)
     q_dot = rng.normal(size=7)
     xi_true = M @ q_dot  # (v of the origin, omega), in P
     exact = EkfConfig(pinv_damping=1e-12, motion_noise_frac=0.0)
@@ -207,6 +207,7 @@ def _fd_check(hand: HandModel, obj: ObjectModel, X: np.ndarray, q_meas: np.ndarr
 
 def test_H_matches_finite_differences_bias_fixture(scenes) -> None:
     hand, box = scenes["fixture"], scenes["box"]
+    rng = np.random.default_rng(12)
     checked = 0
     for _ in range(4):
         X = fr.pose(fr.so3_exp(rng.normal(scale=0.03, size=3)), rng.normal(scale=0.002, size=3))
@@ -217,6 +218,7 @@ def test_H_matches_finite_differences_bias_fixture(scenes) -> None:
 
 def test_H_matches_finite_differences_project_hand(project_grasp) -> None:
     hand, obj, q, X0 = project_grasp
+    rng = np.random.default_rng(13)
     checked = 0
     for _ in range(3):
         X = fr.retract(X0, np.concatenate([rng.normal(scale=0.001, size=3),

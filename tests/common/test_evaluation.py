@@ -1,4 +1,4 @@
-"""Offline evaluation (common/evaluation.py, ``graspstate eval``) and ``graspstate bench``."""
+"""Offline evaluation (common/evaluation.py, ``graspstate eval``)."""
 
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ from tests.common.grasp_scenes import (
 )
 
 REPO = Path(__file__).resolve().parents[2]
-SHIPPED_KETCHUP = sorted(REPO.glob("recordings/ketchup.mcap"))
+SHIPPED_KETCHUP = REPO / "recordings" / "ketchup.mcap"  # shipped: its absence is a failure
 RESULT_KEYS = {"mode", "terminal_pos_err_mm", "terminal_rot_err_deg", "rms_pos_err_mm",
                "rms_rot_err_deg", "steps", "wall_s"}
 SYMMETRY_KEYS = {"terminal_tilt_err_deg", "rms_tilt_err_deg", "terminal_pos_err_axial_mm",
@@ -158,18 +158,10 @@ def test_eval_cli_errors_exit_2(tmp_path: Path, capsys) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("recording", SHIPPED_KETCHUP, ids=lambda p: p.name)
-def test_torque_beats_rigid_on_shipped_ketchup(recording: Path) -> None:
-    res = evaluate_recording(recording, (Mode.RIGID, Mode.JOINTS_TORQUE), duration_s=8.0)
+def test_torque_beats_rigid_on_shipped_ketchup() -> None:
+    if not SHIPPED_KETCHUP.is_file():
+        pytest.fail(f"shipped recording missing: {SHIPPED_KETCHUP}")
+    res = evaluate_recording(SHIPPED_KETCHUP, (Mode.RIGID, Mode.JOINTS_TORQUE), duration_s=8.0)
     by = {r.mode: r for r in res.results}
     assert by["joints+torque"].terminal_pos_err_mm < by["rigid"].terminal_pos_err_mm
 
-
-def test_bench_reports_step_times_and_replay(capsys) -> None:
-    assert main(["bench", "--steps", "20", "--json", "--object", "ketchup"]) == 0
-    doc = json.loads(capsys.readouterr().out)
-    fs = doc["fusion_step"]
-    for part in ("step", "contacts", "kinematics_jacobians", "torque", "ekf_linalg"):
-        assert 0.0 < fs[part]["median_us"] <= fs[part]["p99_us"]
-    assert fs["steps"] == 20 and fs["contacts_used_mean"] >= 3
-    assert doc["replay"]["x_real_time_total"] > 0.0 and doc["nq"] == 16

@@ -6,15 +6,14 @@ import pytest
 
 from graspstate.common import frames as fr
 
-rng = np.random.default_rng(7)
 
-
-def random_rotation() -> np.ndarray:
+def random_rotation(rng: np.random.Generator) -> np.ndarray:
     return fr.so3_exp(rng.normal(size=3) * 1.5)
 
 
 @pytest.mark.parametrize("trial", range(20))
 def test_so3_exp_log_match_pinocchio(trial: int) -> None:
+    rng = np.random.default_rng((7, trial))  # one stream per trial: independent of test order
     w = rng.normal(size=3) * rng.uniform(0.0, 3.0)
     np.testing.assert_allclose(fr.so3_exp(w), pin.exp3(w), atol=1e-12)
     R = pin.exp3(w)
@@ -30,8 +29,9 @@ def test_so3_log_near_pi() -> None:
 
 
 def test_pose_inverse_and_transform_match_pinocchio() -> None:
+    rng = np.random.default_rng(8)
     for _ in range(10):
-        R, p = random_rotation(), rng.normal(size=3)
+        R, p = random_rotation(rng), rng.normal(size=3)
         X = fr.pose(R, p)
         M = pin.SE3(R, p)
         np.testing.assert_allclose(fr.inverse(X), M.inverse().homogeneous, atol=1e-12)
@@ -41,8 +41,9 @@ def test_pose_inverse_and_transform_match_pinocchio() -> None:
 
 
 def test_quaternion_order_is_wxyz_and_matches_pinocchio() -> None:
+    rng = np.random.default_rng(9)
     for _ in range(20):
-        R = random_rotation()
+        R = random_rotation(rng)
         q = fr.quat_wxyz_from_matrix(R)
         assert q[0] >= 0.0
         np.testing.assert_allclose(fr.matrix_from_quat_wxyz(q), R, atol=1e-12)
@@ -56,6 +57,7 @@ def test_quaternion_order_is_wxyz_and_matches_pinocchio() -> None:
 
 
 def test_rpy_matches_pinocchio() -> None:
+    rng = np.random.default_rng(10)
     for _ in range(20):
         rpy = rng.uniform([-3, -1.5, -3], [3, 1.5, 3])
         R = fr.matrix_from_rpy(rpy)
@@ -64,6 +66,7 @@ def test_rpy_matches_pinocchio() -> None:
 
 
 def test_euler_rate_matrix_against_finite_differences() -> None:
+    rng = np.random.default_rng(11)
     for _ in range(10):
         rpy = rng.uniform([-3, -1.4, -3], [3, 1.4, 3])
         omega = rng.normal(size=3)
@@ -78,12 +81,13 @@ def test_euler_rate_matrix_against_finite_differences() -> None:
 
 
 def test_retract_and_local_delta_are_inverse() -> None:
+    rng = np.random.default_rng(12)
     for _ in range(10):
-        X = fr.pose(random_rotation(), rng.normal(size=3))
+        X = fr.pose(random_rotation(rng), rng.normal(size=3))
         d = rng.normal(size=6) * 0.3
         np.testing.assert_allclose(fr.local_delta(X, fr.retract(X, d)), d, atol=1e-9)
     # The rotation part of delta is expressed in P: a point on the object moves by dtheta x r.
-    X = fr.pose(random_rotation(), rng.normal(size=3))
+    X = fr.pose(random_rotation(rng), rng.normal(size=3))
     r_O = rng.normal(size=3)
     d = np.r_[0, 0, 0, 1e-7 * rng.normal(size=3)]
     moved = (fr.transform_points(fr.retract(X, d), r_O[None])[0]
@@ -93,7 +97,8 @@ def test_retract_and_local_delta_are_inverse() -> None:
 
 
 def test_pose_error() -> None:
-    X = fr.pose(random_rotation(), [0.1, 0.2, 0.3])
+    rng = np.random.default_rng(13)
+    X = fr.pose(random_rotation(rng), [0.1, 0.2, 0.3])
     Y = fr.retract(X, [0.003, -0.004, 0.0, 0.0, 0.0, np.radians(2.0)])
     dp, dth = fr.pose_error(X, Y)
     assert dp == pytest.approx(0.005)

@@ -7,7 +7,6 @@ nothing hand-specific can hide in ``HandModel``.
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import coal
@@ -404,25 +403,6 @@ def test_workspaces_are_independent(hand: HandModel) -> None:
     np.testing.assert_array_equal(hand.link_poses(qa, hand.new_workspace()), Xa)
     with pytest.raises(ValueError):
         hand.link_poses(np.zeros(3), wa)
-
-
-def test_speed(hand: HandModel) -> None:
-    """Per-call cost, printed for the record (-s); bounds are loose for shared machines."""
-    ws = hand.new_workspace()
-    q = random_q(hand, np.random.default_rng(6))
-    X = hand.link_poses(q, ws)
-    p = X[8, :3, 3] + 0.01
-    n = 2000
-    t0 = time.perf_counter()
-    for _ in range(n):
-        hand.link_poses(q, ws)
-    t1 = time.perf_counter()
-    for _ in range(n):
-        hand.point_jacobian(ws, 8, p)
-    t2 = time.perf_counter()
-    us_poses, us_jac = (t1 - t0) / n * 1e6, (t2 - t1) / n * 1e6
-    print(f"link_poses {us_poses:.1f} us ({len(hand.links)} links), point_jacobian {us_jac:.1f} us")
-    assert us_poses < 200.0 and us_jac < 50.0
 
 
 def test_point_jacobians_batch_matches_single_and_finite_differences(model: HandModel) -> None:

@@ -1,0 +1,17 @@
+"""``graspstate bench``: the report's structure (times are reported, never asserted)."""
+
+from __future__ import annotations
+
+import json
+
+from graspstate.cli import main
+
+
+def test_bench_reports_step_times_and_replay(capsys) -> None:
+    assert main(["bench", "--steps", "20", "--json", "--object", "ketchup"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    fs = doc["fusion_step"]
+    for part in ("step", "contacts", "kinematics_jacobians", "torque", "ekf_linalg"):
+        assert 0.0 < fs[part]["median_us"] <= fs[part]["p99_us"]
+    assert fs["steps"] == 20 and fs["contacts_used_mean"] >= 3
+    assert doc["replay"]["x_real_time_total"] > 0.0 and doc["nq"] == 16
