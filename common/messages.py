@@ -187,6 +187,9 @@ class Contact(msgspec.Struct, forbid_unknown_fields=True):
         for name in ("c_o_P", "c_f_P", "normal_P"):
             _length(name, getattr(self, name), 3)
             _finite(name, getattr(self, name))
+        norm = math.sqrt(sum(v * v for v in self.normal_P))
+        if abs(norm - 1.0) > 1e-6:
+            raise ValueError(f"field `normal_P` has norm {norm:.9f}, expected a unit vector")
         _finite("distance_m", [self.distance_m])
         if len(self.jacobian) % 3:
             raise ValueError(f"field `jacobian` has {len(self.jacobian)} elements, not 3 x nq")
@@ -262,6 +265,15 @@ class GraspEstimate(Message, tag="GraspEstimate"):
     def check(self) -> None:
         _length("pose_covariance", self.pose_covariance, 36)
         _finite("pose_covariance", self.pose_covariance)
+        c = self.pose_covariance
+        scale = max(abs(v) for v in c)
+        for i in range(6):
+            if c[7 * i] < 0.0:
+                raise ValueError(f"field `pose_covariance`[{7 * i}] (diagonal) is {c[7 * i]}, "
+                                 f"expected >= 0")
+            for j in range(i + 1, 6):
+                if abs(c[6 * i + j] - c[6 * j + i]) > 1e-9 * scale:
+                    raise ValueError(f"field `pose_covariance` is not symmetric at ({i}, {j})")
         _length("bias_std_rad", self.bias_std_rad, len(self.bias_rad))
         _finite("bias_rad", self.bias_rad)
         _finite("bias_std_rad", self.bias_std_rad)

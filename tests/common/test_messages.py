@@ -43,9 +43,24 @@ def joint_states(draw: st.DrawFn) -> m.JointState:
 
 
 @st.composite
+def unit_vectors(draw: st.DrawFn) -> list[float]:
+    v = draw(vec(3, st.floats(-1.0, 1.0)).filter(lambda v: math.hypot(*v) > 0.1))
+    n = math.sqrt(sum(x * x for x in v))
+    return [x / n for x in v]
+
+
+@st.composite
+def covariances(draw: st.DrawFn) -> list[float]:
+    """Symmetric 6x6 with a non-negative diagonal (not necessarily positive definite)."""
+    v = draw(vec(36))
+    c = [v[6 * min(i, j) + max(i, j)] for i in range(6) for j in range(6)]
+    return [abs(x) if k % 7 == 0 else x for k, x in enumerate(c)]
+
+
+@st.composite
 def contacts(draw: st.DrawFn, nq: int) -> m.Contact:
     return m.Contact(link=draw(names), piece=draw(st.integers(0, 1000)), c_o_P=draw(vec(3)),
-                     c_f_P=draw(vec(3)), normal_P=draw(vec(3)), distance_m=draw(finite),
+                     c_f_P=draw(vec(3)), normal_P=draw(unit_vectors()), distance_m=draw(finite),
                      jacobian=draw(st.just([]) | vec(3 * nq)),
                      force_N=draw(st.none() | vec(3)))
 
@@ -71,7 +86,7 @@ def grasp_estimates(draw: st.DrawFn) -> m.GraspEstimate:
     n = draw(st.integers(0, 20))
     return m.GraspEstimate(
         stamp_ns=draw(stamps), seq=draw(seqs), mode=draw(st.text(max_size=30)), X_PO=draw(poses()),
-        pose_covariance=draw(vec(36)), bias_rad=draw(vec(n)),
+        pose_covariance=draw(covariances()), bias_rad=draw(vec(n)),
         bias_std_rad=draw(vec(n, st.floats(min_value=0.0, max_value=1e6))),
         contacts=draw(st.lists(contacts(n), max_size=4)),
         flags=draw(st.lists(st.text(), max_size=3)))
@@ -169,6 +184,9 @@ REJECT: list[tuple[type[m.Message], Mutation, str]] = [
     (m.FeatureSet, _set("sigma_px", 0.0), "sigma_px"),
     (m.FeatureSet, _set("source", "sift"), "source"),
     (m.GraspEstimate, _set("pose_covariance", [0.0] * 35), "pose_covariance"),
+    (m.GraspEstimate, _set("pose_covariance", [0.0, 1.0] + [0.0] * 34), "pose_covariance"),
+    (m.GraspEstimate, _set("pose_covariance", [-1.0] + [0.0] * 35), "pose_covariance"),
+    (m.ContactSet, _set("contacts.0.normal_P", [0.0, 0.0, 2.0]), "normal_P"),
     (m.GraspEstimate, _set("X_PO.quat_wxyz", [1.0, 1.0, 0.0, 0.0]), "quat_wxyz"),
     (m.GraspEstimate, _set("bias_std_rad", [0.1, -0.1]), "bias_std_rad"),
     (m.GraspEstimate, _delete("X_PO"), "X_PO"),
