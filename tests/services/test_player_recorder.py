@@ -82,6 +82,17 @@ def processed(session: zenoh.Session) -> int:
 
 
 # ------------------------------------------------------------------------------ pure cores
+def play_all(tmp_path: Path, port: int, session: zenoh.Session, recorder: GraspstateProcess,
+             count: int) -> None:
+    """Play ``tmp_path/in.mcap`` as fast as possible into the running recorder on ``port`` and
+    wait until the recorder has handled all ``count`` messages."""
+    with GraspstateProcess(["service", "player", str(tmp_path / "in.mcap"), "--speed", "0",
+                            "--connect", endpoint(port), "--wait-for", "recorder"],
+                           tmp_path) as player:
+        assert player.wait(60.0) == 0, player.logs()
+    wait_until(lambda: processed(session) == count, 30.0, "recorder caught up", recorder)
+
+
 def rec(key: str, stamp_ns: int) -> RecordedMessage:
     return RecordedMessage(key, stamp_ns, key.encode(), None)
 
@@ -226,12 +237,7 @@ def test_player_to_recorder_keeps_every_message(tmp_path: Path) -> None:
     with GraspstateProcess(["service", "recorder", str(out), "--listen", endpoint(port)],
                            tmp_path) as recorder, session_on(connect=[endpoint(port)]) as session:
         wait_for_service(session, "recorder", recorder)
-        with GraspstateProcess(["service", "player", str(tmp_path / "in.mcap"), "--speed", "0",
-                                "--connect", endpoint(port), "--wait-for", "recorder"],
-                               tmp_path) as player:
-            assert player.wait(60.0) == 0, player.logs()
-        wait_until(lambda: processed(session) == len(original), 30.0, "recorder caught up",
-                   recorder)
+        play_all(tmp_path, port, session, recorder, len(original))
         assert recorder.stop() == 0, recorder.logs()
     assert "skipped 0 invalid" in recorder.stderr()
     back = RecordingReader(out)
@@ -279,12 +285,7 @@ def test_a_killed_recorder_leaves_its_flushed_chunks_readable(tmp_path: Path) ->
     with GraspstateProcess(args, tmp_path) as recorder, \
             session_on(connect=[endpoint(port)]) as session:
         wait_for_service(session, "recorder", recorder)
-        with GraspstateProcess(["service", "player", str(tmp_path / "in.mcap"), "--speed", "0",
-                                "--connect", endpoint(port), "--wait-for", "recorder"],
-                               tmp_path) as player:
-            assert player.wait(60.0) == 0, player.logs()
-        wait_until(lambda: processed(session) == len(original), 30.0, "recorder caught up",
-                   recorder)
+        play_all(tmp_path, port, session, recorder, len(original))
         recorder.send(signal.SIGKILL)
         assert recorder.wait(10.0) == -signal.SIGKILL
     back = RecordingReader(out)
