@@ -14,7 +14,7 @@ PEN = REPO / "recordings" / "pen.mcap"
 
 @pytest.mark.slow
 def test_demo_json_and_report(tmp_path: Path) -> None:
-    out = subprocess.run([sys.executable, "-m", "graspstate", "demo", "--recording", str(PEN),
+    out = subprocess.run([sys.executable, "-m", "graspstate.cli", "demo", "--recording", str(PEN),
                           "--out", str(tmp_path), "--json"],
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
@@ -33,7 +33,7 @@ def test_demo_json_and_report(tmp_path: Path) -> None:
 def test_demo_bad_recording_exits_2(tmp_path: Path) -> None:
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"not an mcap file")
-    out = subprocess.run([sys.executable, "-m", "graspstate", "demo", "--recording", str(bad),
+    out = subprocess.run([sys.executable, "-m", "graspstate.cli", "demo", "--recording", str(bad),
                           "--out", str(tmp_path)], capture_output=True, text=True, timeout=120)
     assert out.returncode == 2
     assert "bad.mcap" in out.stderr and "Traceback" not in out.stderr

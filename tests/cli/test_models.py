@@ -8,7 +8,7 @@ from graspstate.common.models.objects import OBJECT_NAMES
 
 
 def test_models_json_lists_hand_and_all_objects() -> None:
-    out = subprocess.run([sys.executable, "-m", "graspstate", "models", "--json"],
+    out = subprocess.run([sys.executable, "-m", "graspstate.cli", "models", "--json"],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr + out.stdout
     report = json.loads(out.stdout)
@@ -28,7 +28,7 @@ def test_models_json_lists_hand_and_all_objects() -> None:
 def test_models_reports_a_bad_urdf(tmp_path) -> None:
     bad = tmp_path / "bad.urdf"
     bad.write_text("<robot name='x'><link name='a'/><joint name='j' type='revolute'>")
-    out = subprocess.run([sys.executable, "-m", "graspstate", "models", "--hand", str(bad)],
+    out = subprocess.run([sys.executable, "-m", "graspstate.cli", "models", "--hand", str(bad)],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 1
     assert "hand:" in out.stdout

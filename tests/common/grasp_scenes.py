@@ -8,6 +8,9 @@
   it, two behind, one beside: they fix its pose), plus three one-joint fingers whose sphere tips
   touch the box's free faces at ``q = 0`` (tip motion per joint rate along the face normal:
   ``TIP_ARM_M`` m/rad). Every joint bias is then observable from the contacts.
+
+Grasps of the shipped hand and SceneInit messages come from
+:mod:`graspstate.common.grasp_synthesis`, shared with ``graspstate bench``.
 """
 
 from __future__ import annotations
@@ -16,9 +19,6 @@ import json
 from pathlib import Path
 
 import numpy as np
-
-from graspstate.common import frames as fr
-from graspstate.common.messages import Pose, SceneInit
 
 BOX_HALF_M = 0.02
 TIP_ARM_M = 0.05
@@ -118,17 +118,3 @@ def write_bias_fixture(folder: Path) -> Path:
     path = folder / "bias_fixture.urdf"
     path.write_text(urdf)
     return path
-
-
-def pose_msg(X: np.ndarray) -> Pose:
-    return Pose(p_m=[float(v) for v in X[:3, 3]],
-                quat_wxyz=[float(v) for v in fr.quat_wxyz_from_matrix(X[:3, :3])])
-
-
-def scene_init(hand_urdf: Path, obj_dir: Path, joint_names: list[str], X_PO_init: np.ndarray,
-               sigma_pos_m: float = 0.02, sigma_rot_rad: float = 0.0873,
-               sigma_bias_rad: float = 0.0873, scenario: str = "synthetic") -> SceneInit:
-    return SceneInit(stamp_ns=0, scenario=scenario, hand_model=str(hand_urdf),
-                     object_model=str(obj_dir), joint_names=list(joint_names),
-                     X_PO_init=pose_msg(X_PO_init), sigma_pos_m=sigma_pos_m,
-                     sigma_rot_rad=sigma_rot_rad, sigma_bias_rad=sigma_bias_rad)

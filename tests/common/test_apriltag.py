@@ -346,16 +346,12 @@ def ketchup_frames() -> list[tuple[np.ndarray, CameraInfo, GroundTruth]]:
     return out
 
 
-def pose_matrix(p) -> np.ndarray:
-    return frames.pose(frames.matrix_from_quat_wxyz(p.quat_wxyz), p.p_m)
-
-
 def test_sim_frames_corners_and_pnp_match_the_true_pose(
         detector: AprilTagDetector, ketchup_frames: list) -> None:
     tags = {t.tag_id: t for t in ObjectModel.load("ketchup").tags}
     corner_err, pos_err_mm, rot_err_deg = [], [], []
     for grey, info, gt in ketchup_frames:
-        X_CO = frames.inverse(pose_matrix(info.X_PC)) @ pose_matrix(gt.X_PO)
+        X_CO = frames.inverse(info.X_PC.matrix()) @ gt.X_PO.matrix()
         K = np.array(info.K).reshape(3, 3)
         for d in detector.detect(grey):
             assert d.tag_id in tags and d.hamming == 0

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from graspstate.cli.bench import bench_contacts
 from graspstate.common import frames as fr
 from graspstate.common import messages
 from graspstate.common.estimation.contacts import (
@@ -21,9 +22,10 @@ from graspstate.common.estimation.contacts import (
     grasp_matrix_rows,
     link_object_distance,
 )
+from graspstate.common.grasp_synthesis import grid_touching_state
 from graspstate.common.models.hand import DEFAULT_HAND_URDF, HandModel
 from graspstate.common.models.objects import ObjectModel
-from graspstate.services.kinematics.core import KinematicsCore, bench_contacts, grasp_like_state
+from graspstate.services.kinematics.core import KinematicsCore
 
 HALF = 0.05  # the box object: a 0.1 m cube centred on O, split at x = 0 into two pieces
 BLOCK = 0.01  # the probe link: a 0.02 m cube
@@ -83,7 +85,7 @@ def shampoo() -> ObjectModel:
 
 @pytest.fixture(scope="module")
 def grasp(hand: HandModel, shampoo: ObjectModel) -> tuple[np.ndarray, np.ndarray]:
-    return grasp_like_state(hand, shampoo)
+    return grid_touching_state(hand, shampoo)
 
 
 # --------------------------------------------------------------------------------------------
@@ -176,7 +178,7 @@ def _brute_force(hand: HandModel, obj: ObjectModel, X_PO: np.ndarray, q: np.ndar
 @pytest.mark.parametrize("name", ["shampoo", "ketchup"])
 def test_broad_phase_drops_nothing(hand: HandModel, name: str) -> None:
     obj = ObjectModel.load(name)
-    q0, X0 = grasp_like_state(hand, obj)
+    q0, X0 = grid_touching_state(hand, obj)
     rng = np.random.default_rng(7)
     ws = hand.new_workspace()
     seen = {"penetrating": 0, "separated": 0}
@@ -360,7 +362,7 @@ def test_cost_grows_with_near_pairs_not_all_pairs(hand: HandModel,
     import coal
 
     assert len(shampoo.pieces) >= 10 and hand.nq == 16
-    q, X_PO = grasp_like_state(hand, shampoo)
+    q, X_PO = grid_touching_state(hand, shampoo)
     out = bench_contacts(hand, shampoo, n=1, q_rad=q, X_PO=X_PO)
     assert out["near_pairs"] >= 5 and out["contacts"] >= 3 and out["far_near_pairs"] == 0
     assert out["near_pairs"] < 0.5 * out["links"] * out["pieces"]
@@ -405,7 +407,7 @@ def test_remembered_distances_never_change_the_result(hand: HandModel,
     answer, and at a repeated state it queries coal once per candidate link."""
     import coal
 
-    q0, X0 = grasp_like_state(hand, shampoo)
+    q0, X0 = grid_touching_state(hand, shampoo)
     rng = np.random.default_rng(21)
     states = []
     for k in range(30):  # slow motion, then three jumps (stale memories)

@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from graspstate.benchmark import grasp_like_state
 from graspstate.common import frames as fr
 from graspstate.common.estimation import ekf
 from graspstate.common.estimation.config import EkfConfig, MeasurementModel
 from graspstate.common.estimation.contacts import ContactCandidates, contacts_from_gjk
+from graspstate.common.grasp_synthesis import palm_grasp
 from graspstate.common.models.hand import DEFAULT_HAND_URDF, HandModel
 from graspstate.common.models.objects import ObjectModel
 from tests.common.grasp_scenes import (
@@ -35,7 +35,7 @@ def scenes(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
 def project_grasp() -> tuple[HandModel, ObjectModel, np.ndarray, np.ndarray]:
     hand = HandModel.from_urdf(DEFAULT_HAND_URDF)
     obj = ObjectModel.load("ketchup")
-    fx = grasp_like_state(hand, obj)
+    fx = palm_grasp(hand, obj)
     assert (fx.cands.distance_m < 0.0).sum() >= 3, "the grasp synthesis found too few contacts"
     return hand, obj, fx.q_rad, fx.X_PO
 

@@ -11,12 +11,12 @@ import pytest
 from graspstate.common import frames as fr
 from graspstate.common.estimation.config import EkfConfig
 from graspstate.common.estimation.estimator import GraspEKF, Mode
+from graspstate.common.grasp_synthesis import scene_init
 from graspstate.common.messages import JointState, MessageError, decode
 from graspstate.common.models.hand import HandModel
 from graspstate.common.models.objects import ObjectModel
 from tests.common.grasp_scenes import (
     BOX_HALF_M,
-    scene_init,
     write_box_object,
     write_parallel_gripper,
 )

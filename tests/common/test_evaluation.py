@@ -18,12 +18,11 @@ from graspstate.common.evaluation import (
     nearest_indices,
     score,
 )
-from graspstate.common.messages import GroundTruth, JointState
+from graspstate.common.grasp_synthesis import scene_init
+from graspstate.common.messages import GroundTruth, JointState, Pose
 from graspstate.common.recording import RecordingReader, RecordingWriter
 from tests.common.grasp_scenes import (
     BOX_HALF_M,
-    pose_msg,
-    scene_init,
     write_box_object,
     write_parallel_gripper,
 )
@@ -61,7 +60,8 @@ def write_gripper_recording(folder: Path, duration_s: float = 1.5, rate_hz: floa
                                tau_Nm=tau.tolist()))
             if k % 2 == 0:
                 w.write("graspstate/sim/ground_truth", GroundTruth(
-                    stamp_ns=stamp, seq=k // 2, X_PO=pose_msg(fr.pose(np.eye(3), [0, s, 0])),
+                    stamp_ns=stamp, seq=k // 2,
+                    X_PO=Pose.from_matrix(fr.pose(np.eye(3), [0, s, 0])),
                     q_true_rad=q_true.tolist(), bias_rad=[0.0, 0.0]))
     return path
 

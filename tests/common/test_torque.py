@@ -23,9 +23,10 @@ from graspstate.common.estimation.torque import (
     finger_chains,
     torque_contact_forces,
 )
+from graspstate.common.grasp_synthesis import grid_touching_state
 from graspstate.common.models.hand import DEFAULT_HAND_URDF, HandModel
 from graspstate.common.models.objects import ObjectModel
-from graspstate.services.kinematics.core import KinematicsCore, grasp_like_state
+from graspstate.services.kinematics.core import KinematicsCore
 from graspstate.services.torque.core import TorqueCore
 from tests.common.grasp_scenes import write_box_object
 
@@ -309,7 +310,7 @@ def test_finger_chains_of_any_urdf(hand: HandModel, tmp_path) -> None:
 def test_torque_core_for_hand_matches_the_estimator() -> None:
     hand = HandModel.from_urdf(DEFAULT_HAND_URDF)
     obj = ObjectModel.load("shampoo")
-    q, X_PO = grasp_like_state(hand, obj)
+    q, X_PO = grid_touching_state(hand, obj)
     cands = KinematicsCore(hand, obj).candidates(X_PO, q)
     assert len(cands) >= 4
     scene = messages.example(messages.SceneInit)

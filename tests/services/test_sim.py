@@ -16,7 +16,9 @@ import pytest
 
 from graspstate.cli import main as cli_main
 from graspstate.common import frames
-from graspstate.common.messages import CameraInfo, GroundTruth, Image, JointState, Pose, SceneInit
+from graspstate.common.evaluation import load_models
+from graspstate.common.messages import CameraInfo, GroundTruth, Image, JointState, SceneInit
+from graspstate.common.models.hand import DEFAULT_HAND_URDF
 from graspstate.common.models.objects import ObjectModel
 from graspstate.common.recording import RecordingReader
 from graspstate.common.vision import apriltag
@@ -29,10 +31,6 @@ from graspstate.services.sim.tags import tag_image
 REPO = Path(__file__).resolve().parents[2]
 RECORDINGS = REPO / "recordings"
 pytestmark = pytest.mark.slow
-
-
-def pose_matrix(p: Pose) -> np.ndarray:
-    return frames.pose(frames.matrix_from_quat_wxyz(p.quat_wxyz), p.p_m)
 
 
 @dataclass
@@ -90,8 +88,9 @@ def test_recording_is_complete_and_small(name: str) -> None:
     assert 15.0 <= duration <= 30.0
     assert path.stat().st_size <= 10e6
     assert run.init.scenario == name and run.init.object_model == scenarios.get(name).object_name
-    assert run.init.hand_model == "common/models/hand/graspstate_hand.urdf"
-    assert (REPO / run.init.hand_model).exists()
+    # The hand id resolves to the installed project hand, wherever the package lives.
+    hand, obj = load_models(run.init)
+    assert hand.urdf_path == DEFAULT_HAND_URDF and obj.name == run.init.object_model
     rate = (len(run.joints) - 1) / (run.t(run.joints[-1]) - run.t(run.joints[0]))
     assert rate == pytest.approx(200.0, rel=1e-3)
     assert len(run.images) == len(run.infos) == pytest.approx(10 * duration, abs=2)
@@ -102,9 +101,9 @@ def test_object_held_and_touched_while_grasped(name: str) -> None:
     sc = scenarios.get(name)
     run = shipped(name)
     held = run.truth_between(sc.held_from_s, 1e9)
-    X0 = pose_matrix(held[0].X_PO)
+    X0 = held[0].X_PO.matrix()
     # Never falls: the object stays within a few centimetres of where the grasp put it (in P).
-    drift_mm = max(np.linalg.norm(pose_matrix(g.X_PO)[:3, 3] - X0[:3, 3]) for g in held) * 1e3
+    drift_mm = max(np.linalg.norm(g.X_PO.matrix()[:3, 3] - X0[:3, 3]) for g in held) * 1e3
     assert drift_mm < 30.0, f"{name}: object moved {drift_mm:.0f} mm in the hand"
     # MuJoCo reports hand-object contacts throughout the grasp, from at least two links.
     touched = [len(g.contact_links) >= 2 for g in held]
@@ -113,10 +112,10 @@ def test_object_held_and_touched_while_grasped(name: str) -> None:
 
 def test_ketchup_tilts_in_the_hand_and_starts_20mm_too_high() -> None:
     sc, run = scenarios.get("ketchup"), shipped("ketchup")
-    X0 = pose_matrix(run.truth[0].X_PO)
-    tilt = max(rotation_deg(X0, pose_matrix(g.X_PO)) for g in run.truth)
+    X0 = run.truth[0].X_PO.matrix()
+    tilt = max(rotation_deg(X0, g.X_PO.matrix()) for g in run.truth)
     assert tilt >= 5.0
-    dp_P = pose_matrix(run.init.X_PO_init)[:3, 3] - X0[:3, 3]
+    dp_P = run.init.X_PO_init.matrix()[:3, 3] - X0[:3, 3]
     up_P = sc.X_WP[:3, :3].T @ np.array([0.0, 0.0, 0.020])
     np.testing.assert_allclose(dp_P, up_P, atol=1e-6)
 
@@ -124,7 +123,7 @@ def test_ketchup_tilts_in_the_hand_and_starts_20mm_too_high() -> None:
 def test_brush_turns_in_the_hand() -> None:
     sc, run = scenarios.get("brush"), shipped("brush")
     window = run.truth_between(*sc.windows["turn"])
-    poses = [pose_matrix(g.X_PO) for g in window]
+    poses = [g.X_PO.matrix() for g in window]
     turn = max(rotation_deg(poses[0], X) for X in poses)
     assert turn >= 15.0
     # Fingertip grasp: the distal links carry the object during the turn.
@@ -133,14 +132,14 @@ def test_brush_turns_in_the_hand() -> None:
 
 def test_water_slides_on_the_table_before_the_grasp() -> None:
     sc, run = scenarios.get("water"), shipped("water")
-    X0 = pose_matrix(run.truth[0].X_PO)
+    X0 = run.truth[0].X_PO.matrix()
     at_grasp = run.truth_between(0.0, sc.held_from_s)[-1]
-    slide_mm = np.linalg.norm(pose_matrix(at_grasp.X_PO)[:3, 3] - X0[:3, 3]) * 1e3
+    slide_mm = np.linalg.norm(at_grasp.X_PO.matrix()[:3, 3] - X0[:3, 3]) * 1e3
     assert slide_mm >= 30.0
     # Pushed, not lifted: it stays upright on the table while it slides (palm fixed, so the
     # height of the object in P does not change: P's y axis is the world's vertical here).
     pushed = run.truth_between(*sc.windows["push"])
-    heights = [pose_matrix(g.X_PO)[1, 3] for g in pushed]
+    heights = [g.X_PO.matrix()[1, 3] for g in pushed]
     assert np.ptp(heights) < 5e-3
 
 
@@ -148,7 +147,7 @@ def test_pen_turns_back_and_forth_twice() -> None:
     sc, run = scenarios.get("pen"), shipped("pen")
     window = run.truth_between(*sc.windows["turn"])
     # Heading of the pen's long axis (z_O) in the palm plane; the pen turns about z_P.
-    axis = np.array([pose_matrix(g.X_PO)[:3, 2] for g in window])
+    axis = np.array([g.X_PO.matrix()[:3, 2] for g in window])
     heading = np.degrees(np.unwrap(np.arctan2(axis[:, 0], axis[:, 1])))
     # Count turning points with at least 5 deg of travel on either side (a zigzag filter).
     reversals, extreme, direction = 0, heading[0], 0.0
@@ -212,7 +211,7 @@ def _tag_detections(run: Run, obj: ObjectModel, every: int = 1) -> tuple[int, in
             gt, info = truth.get(img.stamp_ns), infos[img.stamp_ns]
             if gt is None:
                 continue
-            X_CO = frames.inverse(pose_matrix(info.X_PC)) @ pose_matrix(gt.X_PO)
+            X_CO = frames.inverse(info.X_PC.matrix()) @ gt.X_PO.matrix()
             K = np.array(info.K).reshape(3, 3)
             grey = cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_GRAYSCALE)
             seen = {d.tag_id: d.corners_px for d in detector.detect(grey)}
@@ -305,7 +304,7 @@ def test_cli_writes_a_recording_at_1khz(tmp_path: Path, capsys: pytest.CaptureFi
     assert "[" in capsys.readouterr().err  # the progress bar
     run = read_run(out)
     assert not run.images and len(run.joints) == 301 and len(run.truth) == 31
-    X_true, X_init = pose_matrix(run.truth[0].X_PO), pose_matrix(run.init.X_PO_init)
+    X_true, X_init = run.truth[0].X_PO.matrix(), run.init.X_PO_init.matrix()
     np.testing.assert_allclose(X_init[:3, 3] - X_true[:3, 3], [0.010, 0.0, 0.0], atol=1e-9)
     assert rotation_deg(X_true, X_init) == pytest.approx(90.0)
     assert run.init.sigma_pos_m == pytest.approx(0.02)

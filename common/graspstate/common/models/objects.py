@@ -32,11 +32,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from graspstate.common.geometry import convex_from_points
+from graspstate.common.resources import package_path
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
 
-OBJECTS_DIR = Path(__file__).resolve().parent / "objects"
+OBJECTS_DIR = package_path("graspstate.common.models", "objects")
 OBJECT_NAMES: tuple[str, ...] = ("ketchup", "brush", "water", "shampoo", "pen")
 
 

@@ -19,15 +19,11 @@ from graspstate.common.log import get_logger
 
 log = get_logger("service")
 
-# service name -> one-line help. The module is graspstate.services.<name>.service.
+# service name -> one-line help: the services that exist as processes today (a test checks
+# this against the service modules in the tree). The module is graspstate.services.<name>.service.
 SERVICES: dict[str, str] = {
     "player": "publish an MCAP recording onto Zenoh with its original timing",
     "recorder": "record every key under the namespace to MCAP",
-    "kinematics": "answer contact queries: forward kinematics and link-object distances",
-    "torque": "answer torque-contact queries: contact forces from the joint torques",
-    "fusion": "the EKF: fuse joint states, torque contacts and features into the estimate",
-    "vision": "AprilTag and extracted image features",
-    "sim": "the MuJoCo simulator, publishing what a real driver would",
 }
 
 

@@ -37,9 +37,10 @@ import trimesh
 from scipy.spatial import ConvexHull
 
 from graspstate.common.log import get_logger, setup_logging
+from graspstate.common.resources import package_path
 
 _LOG = get_logger("models.make_hand")
-OUT_DIR = Path(__file__).resolve().parent / "hand"
+OUT_DIR = package_path("graspstate.common.models") / "hand"
 HAND_URDF_NAME = "graspstate_hand.urdf"
 GRIPPER_URDF_NAME = "graspstate_gripper.urdf"
 DENSITY_KG_M3 = 1100.0

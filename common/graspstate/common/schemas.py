@@ -12,8 +12,11 @@ the decoder, not by the schema.
 
 Usage::
 
-    python -m graspstate.common.schemas            # (re)write schemas/*.json
-    python -m graspstate.common.schemas --check    # exit 1 and list the files that drifted
+    python -m graspstate.common.schemas [--out DIR]   # (re)write DIR/*.json (default schemas/)
+    python -m graspstate.common.schemas --check       # exit 1 and list the files that drifted
+
+Every install generates the same text from its own definitions, so nothing reads ``schemas/`` at
+run time; the folder is the published copy for other tools (and the drift check keeps it true).
 """
 
 from __future__ import annotations
@@ -31,8 +34,8 @@ from graspstate.common.messages import MESSAGE_TYPES, Message
 
 _log = get_logger("schemas")
 
-# schemas/ at the top of the repository (common/ is installed editable from there).
-DEFAULT_DIR = Path(__file__).resolve().parent.parent / "schemas"
+# The published copy: schemas/ at the top of the repository (run from there, as make does).
+DEFAULT_DIR = Path("schemas")
 
 _BY_NAME: dict[str, type[Message]] = {kind.__name__: kind for kind in MESSAGE_TYPES}
 

@@ -37,17 +37,16 @@ from graspstate.services.sim.scene import TIMESTEP_S, Scene, build_scene
 F64 = NDArray[np.float64]
 
 START_NS = 1_700_000_000_000_000_000  # the robot's clock at the start of every run (fixed)
-REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
 def hand_model_id(urdf: Path) -> str:
-    """What SceneInit names as the hand model: the URDF's path relative to the repository (e.g.
-    ``common/models/hand/graspstate_hand.urdf``), or its absolute path when outside it."""
+    """What SceneInit names as the hand model: the shipped hand by its file name
+    (``graspstate_hand.urdf``, found in the installed package by whoever reads it), any other
+    URDF by its absolute path."""
     path = Path(urdf).resolve()
-    try:
-        return path.relative_to(REPO_ROOT).as_posix()
-    except ValueError:
-        return str(path)
+    if path == DEFAULT_HAND_URDF.resolve():
+        return DEFAULT_HAND_URDF.name
+    return str(path)
 
 
 @dataclass(frozen=True)

@@ -41,7 +41,9 @@ from graspstate.common import frames as fr
 from graspstate.common.estimation.config import EkfConfig
 from graspstate.common.estimation.estimator import GraspEKF, Mode
 from graspstate.common.log import get_logger
-from graspstate.common.messages import GraspEstimate, GroundTruth, JointState, Pose, SceneInit
+from graspstate.common.messages import GraspEstimate, GroundTruth, JointState, SceneInit
+from graspstate.common.models.hand import DEFAULT_HAND_URDF, HandModel
+from graspstate.common.models.objects import ObjectModel
 from graspstate.common.recording import RecordingError, RecordingReader
 
 F64 = NDArray[np.float64]
@@ -53,11 +55,6 @@ DEFAULT_MODES: tuple[Mode, ...] = (Mode.RIGID, Mode.JOINTS, Mode.JOINTS_TORQUE)
 def estimate_key(mode: Mode, namespace: str = "graspstate") -> str:
     """Key of a mode's estimates in an evaluation recording."""
     return f"{namespace}/eval/{mode.value}/estimate"
-
-
-def pose_matrix(p: Pose) -> F64:
-    """4x4 ``X`` of a message pose."""
-    return fr.pose(fr.matrix_from_quat_wxyz(p.quat_wxyz), p.p_m)
 
 
 @dataclass(frozen=True, slots=True)
@@ -177,16 +174,13 @@ def find_key(keys: Sequence[str], suffix: str, path: Path | str = "") -> str:
     return found[0]
 
 
-def load_models(scene: SceneInit) -> tuple[Any, Any]:
+def load_models(scene: SceneInit) -> tuple[HandModel, ObjectModel]:
     """The hand and object models that ``scene`` names.
 
     Hand: the project hand when the id names its URDF file (``graspstate_hand.urdf``, with any
     folder, as the simulator writes it) or its stem; otherwise a URDF path (absolute, or relative
     to the working directory). Object: a shipped name or an object directory.
     """
-    from graspstate.common.models.hand import DEFAULT_HAND_URDF, HandModel
-    from graspstate.common.models.objects import ObjectModel
-
     path = Path(scene.hand_model)
     if path.name == DEFAULT_HAND_URDF.name or scene.hand_model == DEFAULT_HAND_URDF.stem:
         hand = HandModel.from_urdf(DEFAULT_HAND_URDF)
@@ -205,7 +199,7 @@ def evaluate_recording(path: Path | str, modes: Sequence[Mode] = DEFAULT_MODES,
                        config: EkfConfig | None = None, *, end_ns: int | None = None,
                        duration_s: float | None = None, sink: EstimateSink | None = None,
                        truth_sink: Callable[[str, GroundTruth], None] | None = None,
-                       models: tuple[Any, Any] | None = None) -> RecordingResult:
+                       models: tuple[HandModel, ObjectModel] | None = None) -> RecordingResult:
     """Run every mode over ``path`` and score it: up to ``end_ns``, or over the first
     ``duration_s`` seconds of joint states, if given.
 
@@ -238,7 +232,7 @@ def evaluate_recording(path: Path | str, modes: Sequence[Mode] = DEFAULT_MODES,
     for rec in reader.messages(keys=[js_key, gt_key], end_ns=end_ns):
         msg = rec.message
         if isinstance(msg, GroundTruth):
-            truth.append(msg.stamp_ns, pose_matrix(msg.X_PO))
+            truth.append(msg.stamp_ns, msg.X_PO.matrix())
             if truth_sink is not None:
                 truth_sink(rec.key, msg)
             continue

@@ -73,13 +73,6 @@ class DriverConfig:
             raise ValueError(f"jpeg_quality is {self.jpeg_quality}, expected 1..100")
 
 
-def pose_msg(X: F64) -> Pose:
-    """The message form of a 4x4 pose (translation m, quaternion w, x, y, z)."""
-    X = np.asarray(X, dtype=float)
-    return Pose(p_m=[float(v) for v in X[:3, 3]],
-                quat_wxyz=[float(v) for v in frames.quat_wxyz_from_matrix(X[:3, :3])])
-
-
 def offset_pose(X_PO: F64, offset: F64) -> F64:
     """``X_PO`` moved by ``offset = (dx, dy, dz, rx, ry, rz)`` (m, rad) expressed in P: the
     translation is added, the rotation vector is applied on the left (the EKF's convention)."""
@@ -113,7 +106,7 @@ class Driver:
         c = self.config
         return SceneInit(stamp_ns=stamp_ns, seq=self._next_seq(KEY_SCENE), scenario=scenario,
                          hand_model=hand_model, object_model=object_model,
-                         joint_names=self.joint_names, X_PO_init=pose_msg(X_PO_init),
+                         joint_names=self.joint_names, X_PO_init=Pose.from_matrix(X_PO_init),
                          sigma_pos_m=c.sigma_pos_m, sigma_rot_rad=c.sigma_rot_rad,
                          sigma_bias_rad=c.sigma_bias_rad)
 
@@ -149,11 +142,12 @@ class Driver:
         """Intrinsics ``K`` (3x3, px) and the camera pose ``X_PC`` (OpenCV axes) in P."""
         return CameraInfo(stamp_ns=stamp_ns, seq=self._next_seq(KEY_INFO), width=width,
                           height=height, K=[float(v) for v in np.asarray(K).ravel()],
-                          X_PC=pose_msg(X_PC))
+                          X_PC=Pose.from_matrix(X_PC))
 
     def ground_truth(self, stamp_ns: int, X_PO: F64, q_true_rad: F64,
                      contact_links: list[str]) -> GroundTruth:
         """The truth for evaluation: object pose in P, true joints, biases, touching links."""
-        return GroundTruth(stamp_ns=stamp_ns, seq=self._next_seq(KEY_TRUTH), X_PO=pose_msg(X_PO),
+        return GroundTruth(stamp_ns=stamp_ns, seq=self._next_seq(KEY_TRUTH),
+                           X_PO=Pose.from_matrix(X_PO),
                            q_true_rad=np.asarray(q_true_rad, float).tolist(),
                            bias_rad=self.bias_rad.tolist(), contact_links=list(contact_links))

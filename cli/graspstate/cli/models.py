@@ -1,7 +1,9 @@
 """``graspstate models [--json] [--hand URDF]``: load the hand and every object in both
 pinocchio/coal (the estimator's view) and MuJoCo (the simulator's view), and summarise them.
 
-A model that fails to load in either is reported with the reason and the command exits 1.
+A model that fails to load in either is reported with the reason and the command exits 1. Where
+MuJoCo is not installed (a robot or vision PC: the ``sim`` extra), only the estimator's view is
+checked and the report says so (``"mujoco": null``, MuJoCo fields null).
 """
 
 from __future__ import annotations
@@ -10,14 +12,25 @@ import argparse
 import json
 import time
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
-import mujoco
 import numpy as np
 
 from graspstate.common.log import get_logger
+from graspstate.common.models.hand import HandModel
+from graspstate.common.models.objects import ObjectModel
 
 log = get_logger("models")
+
+
+def _mujoco() -> ModuleType | None:
+    """The mujoco module, or None where the sim extra is not installed."""
+    try:
+        import mujoco
+    except ModuleNotFoundError:
+        return None
+    return mujoco
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -27,32 +40,34 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def hand_summary(urdf: Path) -> dict[str, Any]:
-    """Hand facts from pinocchio/coal and from MuJoCo (joint count must agree)."""
-    from graspstate.common.models.hand import HandModel
-
+    """Hand facts from pinocchio/coal and, if installed, from MuJoCo (joints must agree)."""
     t0 = time.perf_counter()
     hand = HandModel.from_urdf(urdf)
-    spec = mujoco.MjSpec.from_file(str(urdf))
-    model = spec.compile()
-    mj_joints = [model.joint(i).name for i in range(model.njnt)
-                 if model.jnt_type[i] != mujoco.mjtJoint.mjJNT_FREE]
-    if sorted(mj_joints) != sorted(hand.joint_names):
-        raise ValueError(f"{urdf}: MuJoCo joints {mj_joints} differ from pinocchio's "
-                         f"{list(hand.joint_names)}")
+    bodies: int | None = None
+    geoms: int | None = None
+    mujoco = _mujoco()
+    if mujoco is not None:
+        model = mujoco.MjSpec.from_file(str(urdf)).compile()
+        mj_joints = [model.joint(i).name for i in range(model.njnt)
+                     if model.jnt_type[i] != mujoco.mjtJoint.mjJNT_FREE]
+        if sorted(mj_joints) != sorted(hand.joint_names):
+            raise ValueError(f"{urdf}: MuJoCo joints {mj_joints} differ from pinocchio's "
+                             f"{list(hand.joint_names)}")
+        bodies, geoms = int(model.nbody - 1), int(model.ngeom)
     return {
         "urdf": str(urdf),
         "name": hand.name,
         "joints": list(hand.joint_names),
         "links": [link.name for link in hand.links],
         "convex_pieces": int(sum(len(link.shapes) for link in hand.links)),
-        "mujoco_bodies": int(model.nbody - 1),
-        "mujoco_geoms": int(model.ngeom),
+        "mujoco_bodies": bodies,
+        "mujoco_geoms": geoms,
         "load_s": round(time.perf_counter() - t0, 3),
     }
 
 
-def _mujoco_object(obj: Any) -> mujoco.MjModel:
-    """The object's convex pieces as MuJoCo mesh geoms on one free body (density from its mass)."""
+def _mujoco_geoms(mujoco: ModuleType, obj: ObjectModel) -> int:
+    """Geoms of the object's convex pieces compiled by MuJoCo as mesh geoms on one free body."""
     spec = mujoco.MjSpec()
     body = spec.worldbody.add_body(name=obj.name)
     body.add_freejoint()
@@ -60,16 +75,15 @@ def _mujoco_object(obj: Any) -> mujoco.MjModel:
         name = f"{obj.name}_piece{i:02d}"
         spec.add_mesh(name=name, uservert=np.asarray(piece.vertices_O, float).ravel().tolist())
         body.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name)
-    return spec.compile()
+    return int(spec.compile().ngeom)
 
 
 def object_summary(name: str) -> dict[str, Any]:
-    """Object facts from the loader/coal and from MuJoCo."""
-    from graspstate.common.models.objects import ObjectModel
-
+    """Object facts from the loader/coal and, if installed, from MuJoCo."""
     t0 = time.perf_counter()
     obj = ObjectModel.load(name)
-    model = _mujoco_object(obj)
+    mujoco = _mujoco()
+    geoms = None if mujoco is None else _mujoco_geoms(mujoco, obj)
     extent = np.ptp(np.asarray(obj.mesh_vertices), axis=0)
     return {
         "name": obj.name,
@@ -81,7 +95,7 @@ def object_summary(name: str) -> dict[str, Any]:
         "mass_kg": obj.mass_kg,
         "tags": [{"family": t.family, "id": t.tag_id, "size_mm": round(t.size_m * 1e3, 1)}
                  for t in obj.tags],
-        "mujoco_geoms": int(model.ngeom),
+        "mujoco_geoms": geoms,
         "load_s": round(time.perf_counter() - t0, 3),
     }
 
@@ -90,7 +104,9 @@ def run(args: argparse.Namespace) -> int:
     from graspstate.common.models.hand import DEFAULT_HAND_URDF
     from graspstate.common.models.objects import OBJECT_NAMES
 
-    report: dict[str, Any] = {"hand": None, "objects": [], "errors": []}
+    mujoco = _mujoco()
+    report: dict[str, Any] = {"hand": None, "objects": [], "errors": [],
+                              "mujoco": None if mujoco is None else mujoco.__version__}
     try:
         report["hand"] = hand_summary(args.hand or DEFAULT_HAND_URDF)
     except Exception as exc:  # report every model, whatever fails
@@ -111,9 +127,10 @@ def _print_table(report: dict[str, Any]) -> None:
     hand = report["hand"]
     if hand:
         print(f"hand {hand['name']} ({hand['urdf']})")
+        mj = ("MuJoCo not installed (the sim extra)" if report["mujoco"] is None else
+              f"MuJoCo: {hand['mujoco_bodies']} bodies, {hand['mujoco_geoms']} geoms")
         print(f"  {len(hand['joints'])} joints, {len(hand['links'])} links with geometry, "
-              f"{hand['convex_pieces']} convex pieces; MuJoCo: {hand['mujoco_bodies']} bodies, "
-              f"{hand['mujoco_geoms']} geoms")
+              f"{hand['convex_pieces']} convex pieces; {mj}")
         print(f"  joints: {', '.join(hand['joints'])}")
     print(f"{'object':<9} {'parts':<22} {'pieces':>6} {'volume cm3':>10} {'mass kg':>8} "
           f"{'extent mm':<20} tags")

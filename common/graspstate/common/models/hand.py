@@ -23,9 +23,11 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
+from graspstate.common.resources import package_path
+
 F64 = NDArray[np.float64]
 # Written by graspstate.common.models.make_hand (not imported: it pulls in trimesh and scipy).
-DEFAULT_HAND_URDF: Path = Path(__file__).resolve().parent / "hand" / "graspstate_hand.urdf"
+DEFAULT_HAND_URDF: Path = package_path("graspstate.common.models", "hand", "graspstate_hand.urdf")
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 # Facets around a sphere, cylinder or capsule primitive turned into a hull. The hull's vertices
 # lie on the surface, so it is inscribed: at most r (1 - cos(pi / 16)) ~ 2 % of r inside.

@@ -1,15 +1,16 @@
-"""``graspstate demo [--recording R] [--json] [--out DIR]``: the main job on shipped recordings.
+"""``graspstate demo [--recording R] [--recordings DIR] [--json] [--out DIR]``: the main job.
 
 Today it runs the estimator in-process (``joints``, ``joints+torque``) and the ``rigid`` baseline
-over each shipped recording (or the one given), prints the error table in the shape of the paper's
-Table I, and writes a report (``report.md`` and one error plot per recording) to ``--out``. When
-the distributed pipeline lands, the same command starts every service as its own process over
-Zenoh on loopback and replays the recording through them; the report stays the same.
+over each shipped recording (or the ones given), prints the error table in the shape of the
+paper's Table I, and writes a report (``report.md``, and one error plot per recording when
+matplotlib, the ``plots`` extra, is installed) to ``--out``. The shipped recordings are looked
+for in ``--recordings``, else ``$GRASPSTATE_RECORDINGS``, else ``./recordings``.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import sys
 from pathlib import Path
@@ -24,28 +25,30 @@ from graspstate.common.evaluation import (
     Track,
     evaluate_recording,
     nearest_indices,
-    pose_matrix,
 )
 from graspstate.common.log import get_logger
 from graspstate.common.messages import GraspEstimate, GroundTruth, MessageError
 from graspstate.common.recording import RecordingError
+from graspstate.common.resources import recordings_dir
 
 log = get_logger("demo")
 
-REPO = Path(__file__).resolve().parents[2]
 SHIPPED = ("ketchup", "brush", "water", "shampoo", "pen")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--recording", type=Path, action="append", default=None,
                         help="recording to run (repeatable; default: every shipped recording)")
+    parser.add_argument("--recordings", type=Path, default=None,
+                        help="folder of the shipped recordings (default: $GRASPSTATE_RECORDINGS,"
+                             " else ./recordings)")
     parser.add_argument("--out", type=Path, default=Path("out/demo"),
                         help="report folder (default: %(default)s)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
-def _shipped() -> list[Path]:
-    return [p for p in (REPO / "recordings" / f"{n}.mcap" for n in SHIPPED) if p.exists()]
+def _shipped(folder: Path) -> list[Path]:
+    return [p for p in (folder / f"{n}.mcap" for n in SHIPPED) if p.exists()]
 
 
 def _run_one(path: Path) -> tuple[RecordingResult, dict[Mode, Track], Track]:
@@ -53,10 +56,10 @@ def _run_one(path: Path) -> tuple[RecordingResult, dict[Mode, Track], Track]:
     truth = Track()
 
     def on_estimate(mode: Mode, est: GraspEstimate) -> None:
-        tracks[mode].append(est.stamp_ns, pose_matrix(est.X_PO))
+        tracks[mode].append(est.stamp_ns, est.X_PO.matrix())
 
     def on_truth(_key: str, gt: GroundTruth) -> None:
-        truth.append(gt.stamp_ns, pose_matrix(gt.X_PO))
+        truth.append(gt.stamp_ns, gt.X_PO.matrix())
 
     result = evaluate_recording(path, DEFAULT_MODES, sink=on_estimate, truth_sink=on_truth)
     return result, tracks, truth
@@ -92,10 +95,15 @@ def _plot(path: Path, result: RecordingResult, tracks: dict[Mode, Track], truth:
 def run(args: argparse.Namespace) -> int:
     from graspstate.cli.eval import format_table
 
-    paths = args.recording or _shipped()
+    folder = recordings_dir(args.recordings)
+    paths = args.recording or _shipped(folder)
     if not paths:
-        print("graspstate demo: no recordings found (make recordings writes them)", file=sys.stderr)
+        print(f"graspstate demo: no shipped recordings in {folder.resolve()} (pass --recordings "
+              "DIR or set GRASPSTATE_RECORDINGS; make recordings writes them)", file=sys.stderr)
         return 2
+    plots = importlib.util.find_spec("matplotlib") is not None
+    if not plots:
+        log.warning("matplotlib is not installed (the plots extra): the report has no plots")
     args.out.mkdir(parents=True, exist_ok=True)
     results: list[RecordingResult] = []
     lines = ["# graspstate demo report", ""]
@@ -106,13 +114,14 @@ def run(args: argparse.Namespace) -> int:
             print(f"graspstate demo: {exc}".replace("\n", " "), file=sys.stderr)
             return 2
         results.append(result)
-        plot = args.out / f"{Path(path).stem}_errors.png"
-        _plot(plot, result, tracks, truth)
         table = format_table(result)
         if not args.json:
             print(table + "\n", flush=True)
-        lines += [f"## {result.scenario}", "", "```", table, "```", "",
-                  f"![errors]({plot.name})", ""]
+        lines += [f"## {result.scenario}", "", "```", table, "```", ""]
+        if plots:
+            plot = args.out / f"{Path(path).stem}_errors.png"
+            _plot(plot, result, tracks, truth)
+            lines += [f"![errors]({plot.name})", ""]
     report = args.out / "report.md"
     report.write_text("\n".join(lines))
     if args.json:

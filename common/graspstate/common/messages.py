@@ -18,6 +18,10 @@ from collections.abc import Sequence
 from typing import Literal, TypeVar
 
 import msgspec
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from graspstate.common import frames
 
 SCHEMA_VERSION = 1
 
@@ -108,6 +112,17 @@ class Pose(msgspec.Struct, forbid_unknown_fields=True):
         norm = math.sqrt(sum(v * v for v in self.quat_wxyz))
         if abs(norm - 1.0) > 1e-6:
             raise ValueError(f"field `quat_wxyz` has norm {norm:.9f}, expected a unit quaternion")
+
+    @classmethod
+    def from_matrix(cls, X_AB: ArrayLike) -> Pose:
+        """The pose of the homogeneous transform ``X_AB`` (4, 4)."""
+        X = np.asarray(X_AB, dtype=float)
+        return cls(p_m=[float(v) for v in X[:3, 3]],
+                   quat_wxyz=[float(v) for v in frames.quat_wxyz_from_matrix(X[:3, :3])])
+
+    def matrix(self) -> NDArray[np.float64]:
+        """This pose as a homogeneous transform (4, 4)."""
+        return frames.pose(frames.matrix_from_quat_wxyz(self.quat_wxyz), self.p_m)
 
 
 class JointState(Message, tag="JointState"):

@@ -27,9 +27,10 @@ import numpy as np
 from scipy.spatial import ConvexHull
 
 from graspstate.common.log import get_logger, setup_logging
+from graspstate.common.resources import package_path
 
 _LOG = get_logger("models.make_objects")
-OUT_DIR = Path(__file__).resolve().parent / "objects"
+OUT_DIR = package_path("graspstate.common.models") / "objects"
 TAG_FAMILY = "tag36h11"
 # tag36h11: 8 cells of black border square inside a 10-cell white quiet zone.
 TAG_WHITE_OVER_BLACK = 10.0 / 8.0

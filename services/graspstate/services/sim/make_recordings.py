@@ -23,9 +23,9 @@ from graspstate.services.sim.core import SimConfig, Simulation
 from graspstate.services.sim.runner import run_to_recording
 
 _LOG = get_logger("sim.make_recordings")
-REPO = Path(__file__).resolve().parents[2]
-RECORDINGS = REPO / "recordings"
-IMAGES = REPO / "docs" / "images"
+# Relative to the working directory: make runs this from the repository's top folder.
+RECORDINGS = Path("recordings")
+IMAGES = Path("docs") / "images"
 SEEDS = {"ketchup": 1, "brush": 2, "water": 3, "shampoo": 4, "pen": 5}
 PORTRAIT_SIZE = (800, 600)  # width, height of the hand_<object>.png renders
 # Free-camera azimuth and elevation (deg) of each portrait, chosen to show the grasp.
