@@ -1,6 +1,6 @@
 # graspstate: two commands set everything up on a fresh Debian 12 machine (as root).
 #   make demo   install what is missing, then run the main job on a shipped recording
-#   make test   install what is missing, then lint and run the whole test suite
+#   make test   install what is missing, then lint, type-check and run the whole test suite
 # A second run skips what is already installed.
 
 SHELL := /bin/bash
@@ -41,6 +41,7 @@ demo: setup
 
 lint: setup
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/mypy
 	$(PY) -m graspstate.common.schemas --check
 
 test: setup lint
@@ -58,4 +59,4 @@ recordings: setup
 	$(PY) -m graspstate.services.sim.make_recordings
 
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache
+	rm -rf $(VENV) build dist *.egg-info .pytest_cache .ruff_cache .mypy_cache

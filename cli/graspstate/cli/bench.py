@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from graspstate.common.estimation import ekf
 from graspstate.common.estimation.config import EkfConfig
@@ -47,7 +47,7 @@ from graspstate.common.grasp_synthesis import (
     scene_init,
     write_synthetic_recording,
 )
-from graspstate.common.messages import SceneInit
+from graspstate.common.messages import Image, SceneInit
 from graspstate.common.models.hand import DEFAULT_HAND_URDF, HandModel
 from graspstate.common.models.objects import ObjectModel
 from graspstate.common.recording import RecordingError, RecordingReader
@@ -55,7 +55,7 @@ from graspstate.common.resources import recordings_dir
 from graspstate.common.timing import latency_stats
 
 
-def _scene(hand: HandModel, obj: ObjectModel, X_PO_init: Any) -> SceneInit:
+def _scene(hand: HandModel, obj: ObjectModel, X_PO_init: NDArray[np.float64]) -> SceneInit:
     return scene_init(hand.urdf_path, obj.directory, list(hand.joint_names), X_PO_init,
                       scenario="bench")
 
@@ -119,7 +119,7 @@ def time_apriltag_detection(path: Path, max_images: int = 250) -> dict[str, Any]
     with RecordingReader(path) as reader:
         for rec in reader.messages(["camera/image"]):
             msg = rec.message
-            if msg is None or msg.encoding not in ("jpeg", "png"):
+            if not isinstance(msg, Image) or msg.encoding not in ("jpeg", "png"):
                 continue
             gray = cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_GRAYSCALE)
             if gray is not None:
@@ -158,7 +158,7 @@ def replay_speed(path: Path, mode: Mode = Mode.JOINTS_TORQUE, config: EkfConfig 
 
 def bench_contacts(hand: HandModel, obj: ObjectModel, n: int = 2000, *,
                    q_rad: ArrayLike | None = None, X_PO: ArrayLike | None = None,
-                   max_distance_m: float = 0.01) -> dict[str, float | int | str]:
+                   max_distance_m: float = 0.01) -> dict[str, Any]:
     """Median and p99 (us) of :func:`contacts_from_gjk` over ``n`` calls at a grasp-like state
     (:func:`~graspstate.common.grasp_synthesis.grid_touching_state` unless ``q_rad`` and ``X_PO``
     are given), and, for comparison, with
@@ -170,7 +170,7 @@ def bench_contacts(hand: HandModel, obj: ObjectModel, n: int = 2000, *,
     ws = hand.new_workspace()
     X_far = X.copy()
     X_far[:3, 3] += [1.0, 0.0, 0.0]
-    out: dict[str, float | int | str] = {"hand": hand.name, "object": obj.name,
+    out: dict[str, Any] = {"hand": hand.name, "object": obj.name,
                                          "pieces": len(obj.pieces), "links": len(hand.links),
                                          "all_pairs": sum(len(lk.shapes) for lk in hand.links)
                                          * len(obj.pieces), "nq": hand.nq, "calls": n}

@@ -47,7 +47,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="only the first S seconds of each recording")
     parser.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
-                        help="override an EKF parameter (see common/estimation/config.py)")
+                        help="override an EKF parameter (see graspstate.common.estimation.config)")
 
 
 def parse_modes(text: str) -> tuple[Mode, ...]:

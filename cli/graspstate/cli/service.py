@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+from collections.abc import Sequence
 
 import zenoh
 
@@ -42,7 +43,9 @@ class _ServiceParser(argparse.ArgumentParser):
     service_name: str = ""
     _loaded = False
 
-    def parse_known_args(self, args=None, namespace=None):  # type: ignore[override]
+    def parse_known_args(  # type: ignore[override]
+            self, args: Sequence[str] | None = None, namespace: argparse.Namespace | None = None,
+    ) -> tuple[argparse.Namespace, list[str]]:
         if not self._loaded:
             self._loaded = True
             try:

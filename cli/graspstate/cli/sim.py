@@ -26,7 +26,9 @@ def _offset(text: str) -> tuple[float, float, float, float, float, float]:
         raise argparse.ArgumentTypeError(f"{text!r} is not six numbers DX,DY,DZ,RX,RY,RZ") from None
     if len(values) != 6 or not all(math.isfinite(v) for v in values):
         raise argparse.ArgumentTypeError(f"{text!r} is not six finite numbers DX,DY,DZ,RX,RY,RZ")
-    return (*(v * 1e-3 for v in values[:3]), *(math.radians(v) for v in values[3:]))
+    dx, dy, dz = (v * 1e-3 for v in values[:3])
+    rx, ry, rz = (math.radians(v) for v in values[3:])
+    return dx, dy, dz, rx, ry, rz
 
 
 def _positive(text: str) -> float:

@@ -246,10 +246,12 @@ def evaluate_recording(path: Path | str, modes: Sequence[Mode] = DEFAULT_MODES,
             wall[m] += time.perf_counter() - t0
             if est is None:
                 continue
-            tracks[m].append(est.stamp_ns, f.state.X_PO)  # read-only, no copy
+            state = f.state
+            assert state is not None  # an estimate comes only from a filter with a state
+            tracks[m].append(est.stamp_ns, state.X_PO)  # read-only, no copy
             if sink is not None:
                 sink(m, est)
-    if first_js is None:
+    if first_js is None or last_js is None:
         raise RecordingError(f"{path}: no joint states on `{js_key}`")
     results = tuple(score(m.value, tracks[m], truth, filters[m].stats.accepted, wall[m])
                     for m in modes)

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Literal, TypeVar
+from typing import Any, Literal, TypeVar
 
 import msgspec
 import numpy as np
@@ -388,7 +388,7 @@ def example(kind: type[M], stamp_ns: int = 1_000_000_000, seq: int = 0) -> M:
         normal_P=[0.0, 0.0, 1.0], distance_m=0.001, jacobian=[0.1] * 6, force_N=[0.0, 0.0, 2.0],
     )
     names = ["j0", "j1"]
-    fields: dict[str, dict[str, object]] = {
+    fields: dict[str, dict[str, Any]] = {
         "JointState": {"names": names, "q_rad": [0.1, -0.2], "tau_Nm": [0.01, 0.02]},
         "Image": {"width": 4, "height": 2, "encoding": "rgb8", "data": bytes(range(24))},
         "CameraInfo": {

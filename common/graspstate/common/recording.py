@@ -21,7 +21,7 @@ import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO
+from typing import IO, cast
 
 from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
@@ -129,7 +129,9 @@ class RecordingWriter:
             raise RecordingError(f"{self.path}: cannot create: {exc.strerror}") from exc
         self._fsync = fsync
         try:
-            stream = FlushingFile(self._file, fsync) if flush_every_chunk else self._file
+            # mcap's Writer only calls write() and tell(), which FlushingFile has.
+            stream = (cast(IO[bytes], FlushingFile(self._file, fsync)) if flush_every_chunk
+                      else self._file)
             self._writer = Writer(stream, chunk_size=chunk_size,
                                   compression=_COMPRESSION[compression])
             self._writer.start(profile="", library=f"graspstate; {LIBRARY_IDENTIFIER}")
@@ -353,7 +355,7 @@ class RecordingReader:
         if keys is None:
             return None
         wanted = [keys] if isinstance(keys, str) else list(keys)
-        out = set()
+        out: set[int] = set()
         for k in wanted:
             k = k.strip("/")
             out.update(cid for cid, ch in self._channels.items()

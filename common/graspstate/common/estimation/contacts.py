@@ -304,8 +304,8 @@ def contacts_from_gjk(hand: HandModel, ws: HandWorkspace, obj: ObjectModel, X_PO
         remember_queries(t, b, queried)
     if not links:
         return ContactCandidates.empty(hand.nq)
-    pieces, d, c_o, c_f, coal_n = zip(*best_of_link, strict=True)
-    d, c_o, c_f, n = np.array(d), np.array(c_o), np.array(c_f), np.array(coal_n)
+    pieces, dist, c_o_rows, c_f_rows, coal_n = zip(*best_of_link, strict=True)
+    d, c_o, c_f, n = np.array(dist), np.array(c_o_rows), np.array(c_f_rows), np.array(coal_n)
     # coal's normal is already (c_f - c_o) / d, unit, for both signs; check that cheaply and take
     # the careful path only if not.
     if np.abs(np.einsum("ij,ij->i", n, n) - 1.0).max() > 1e-9:

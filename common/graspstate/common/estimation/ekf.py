@@ -59,11 +59,17 @@ F64 = NDArray[np.float64]
 class ContactsLike(Protocol):
     """What the EKF reads from a set of n contact candidates (all in P, SI units)."""
 
-    c_o_P: F64  # (n, 3) nearest point on the object
-    c_f_P: F64  # (n, 3) nearest point on the link
-    normal_P: F64  # (n, 3) unit normal, object -> link
-    distance_m: F64  # (n,) signed distance, < 0 penetration
-    J: F64  # (n, 3, m) d c_f / d q, in P
+    # Read-only members (properties), so frozen dataclasses and slices of them conform.
+    @property
+    def c_o_P(self) -> F64: ...  # (n, 3) nearest point on the object
+    @property
+    def c_f_P(self) -> F64: ...  # (n, 3) nearest point on the link
+    @property
+    def normal_P(self) -> F64: ...  # (n, 3) unit normal, object -> link
+    @property
+    def distance_m(self) -> F64: ...  # (n,) signed distance, < 0 penetration
+    @property
+    def J(self) -> F64: ...  # (n, 3, m) d c_f / d q, in P
 
 
 def _add_diag(M: F64, values: F64 | float) -> None:
@@ -88,7 +94,7 @@ def _spd_solve(S: F64, B: F64) -> F64:
     """
     _, x, info = lapack.dposv(S, B)
     if info != 0:
-        return np.linalg.solve(S, B)
+        return np.asarray(np.linalg.solve(S, B), dtype=np.float64)
     return x
 
 
@@ -301,9 +307,9 @@ def _delta(a: EkfState, b: EkfState) -> F64:
 
 def apply_delta(state: EkfState, delta: ArrayLike, P: ArrayLike) -> EkfState:
     """``state ⊕ delta`` with covariance ``P`` (same stamp)."""
-    delta = np.asarray(delta, dtype=float)
-    return EkfState(state.stamp_ns, fr.retract(state.X_PO, delta[:6]), state.bias_rad + delta[6:],
-                    P)
+    d = np.asarray(delta, dtype=float)
+    return EkfState(state.stamp_ns, fr.retract(state.X_PO, d[:6]), state.bias_rad + d[6:],
+                    np.asarray(P, dtype=float))
 
 
 def update_with_info(prior: EkfState, cands: ContactsLike, config: EkfConfig, *,

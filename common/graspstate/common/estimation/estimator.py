@@ -43,7 +43,6 @@ import dataclasses
 import enum
 from collections import deque
 from dataclasses import dataclass
-from typing import Any
 
 import msgspec
 import numpy as np
@@ -52,10 +51,12 @@ from numpy.typing import NDArray
 from graspstate.common import frames as fr
 from graspstate.common.estimation import ekf
 from graspstate.common.estimation.config import EkfConfig
-from graspstate.common.estimation.contacts import contacts_from_gjk
+from graspstate.common.estimation.contacts import ContactCandidates, contacts_from_gjk
 from graspstate.common.estimation.torque import finger_chains, infer_torque_contacts
 from graspstate.common.log import get_logger
 from graspstate.common.messages import GraspEstimate, JointState, Pose, SceneInit
+from graspstate.common.models.hand import HandModel
+from graspstate.common.models.objects import ObjectModel
 
 F64 = NDArray[np.float64]
 log = get_logger("estimation.estimator")
@@ -126,7 +127,7 @@ class GraspEKF:
     the initial standard deviations; the state starts at the first joint state's stamp.
     """
 
-    def __init__(self, hand: Any, obj: Any, scene_init: SceneInit, mode: Mode | str,
+    def __init__(self, hand: HandModel, obj: ObjectModel, scene_init: SceneInit, mode: Mode | str,
                  config: EkfConfig | None = None, *, contact_messages: bool = True) -> None:
         self.mode = Mode.parse(mode) if isinstance(mode, str) else mode
         if not self.mode.implemented:
@@ -226,13 +227,13 @@ class GraspEKF:
         while self._history[0].inputs.stamp_ns < horizon:
             self._history.popleft()
 
-    def candidates(self, state: ekf.EkfState, q_meas: F64) -> Any:
+    def candidates(self, state: ekf.EkfState, q_meas: F64) -> ContactCandidates:
         """Contact candidates (GJK) at ``state`` for the measured joints ``q_meas`` (rad)."""
         return contacts_from_gjk(self.hand, self._ws, self.obj, state.X_PO,
                                  q_meas - state.bias_rad, max_distance_m=self.config.max_distance_m)
 
-    def select_contacts(self, cands: Any, tau: F64 | None,
-                        flags: list[str] | None = None) -> tuple[Any, F64 | None]:
+    def select_contacts(self, cands: ContactCandidates, tau: F64 | None,
+                        flags: list[str] | None = None) -> tuple[ContactCandidates, F64 | None]:
         """The mode's contacts among ``cands`` and their torque forces (N, (k, 3), or None):
         the penetrating ones, plus (``joints+torque``) those the torque stage accepts; a
         missing ``tau`` adds the flag ``no_torque``."""
@@ -268,10 +269,10 @@ class GraspEKF:
             dt = (inputs.stamp_ns - self._last_fused.stamp_ns) * 1e-9
             q_dot = (inputs.q_meas_rad - self._last_fused.q_meas_rad) / dt
             pressing = np.asarray(used.distance_m) < -cfg.predict_min_penetration_m
-            drive = used if pressing.all() else used.select(pressing)
-            chains = np.unique(self._chain[np.asarray(drive.link_index)])
-            if len(chains) < cfg.predict_min_chains:
-                drive = None  # one touching finger does not hold the object: it may slide
+            pressed = used if pressing.all() else used.select(pressing)
+            chains = np.unique(self._chain[np.asarray(pressed.link_index)])
+            # One touching finger does not hold the object (it may slide): no drive then.
+            drive = pressed if len(chains) >= cfg.predict_min_chains else None
             prior = ekf.predict(post, q_dot, dt, drive, cfg)
         # Linearised where the contacts were computed: the last posterior, at the new stamp.
         at = ekf.EkfState(prior.stamp_ns, post.X_PO, post.bias_rad, prior.P)
@@ -300,7 +301,7 @@ class GraspEKF:
         self.stats.fused += 1
         return self._estimate(inputs.stamp_ns, used, forces, flags)
 
-    def _pressed(self, cands: Any) -> Any:
+    def _pressed(self, cands: ContactCandidates) -> ContactCandidates:
         """``cands`` as the update sees them: each link ``contact_depth_m`` deeper than at rest,
         i.e. ``c_f`` moved out along the normal, so that ``h = 0`` where ``d = -depth``."""
         depth = self.config.contact_depth_m
@@ -310,7 +311,8 @@ class GraspEKF:
                                    distance_m=cands.distance_m + depth)
 
     @staticmethod
-    def _same_pairs(cands: Any, used: Any) -> Any | None:
+    def _same_pairs(cands: ContactCandidates,
+                    used: ContactCandidates) -> ContactCandidates | None:
         """The pairs of ``used`` (link, piece) re-found in ``cands``; None if any went missing."""
         pairs = zip(cands.link_index, cands.piece_index, strict=True)
         index = {(int(li), int(pi)): k for k, (li, pi) in enumerate(pairs)}
@@ -321,7 +323,7 @@ class GraspEKF:
         # In the order of ``used``: the per-contact noise and gates are aligned with it.
         return cands.select(np.array(order, dtype=int))
 
-    def _estimate(self, stamp_ns: int, used: Any, forces: F64 | None,
+    def _estimate(self, stamp_ns: int, used: ContactCandidates | None, forces: F64 | None,
                   flags: list[str]) -> GraspEstimate:
         st = self._state
         assert st is not None
@@ -331,8 +333,7 @@ class GraspEKF:
         self._seq += 1
         return GraspEstimate(
             stamp_ns=stamp_ns, seq=self._seq, mode=self.mode.value,
-            X_PO=Pose(p_m=st.X_PO[:3, 3].tolist(),
-                      quat_wxyz=fr.quat_wxyz_from_matrix(st.X_PO[:3, :3]).tolist()),
+            X_PO=Pose.from_matrix(st.X_PO),
             pose_covariance=st.P[:6, :6].ravel().tolist(), bias_rad=st.bias_rad.tolist(),
             bias_std_rad=st.bias_std_rad.tolist(), contacts=contacts, flags=flags)
 

@@ -99,7 +99,9 @@ def pair_table(hand: HandModel, obj: ObjectModel) -> PairTable:
         return hit[2]
     allv = np.concatenate([p.vertices_O for p in obj.pieces])
     center = 0.5 * (allv.min(axis=0) + allv.max(axis=0))
-    link_shapes, shapes, X_FS = [], [], []
+    link_shapes: list[tuple[int, ...]] = []
+    shapes: list[object] = []
+    X_FS: list[F64] = []
     for lk in hand.links:
         link_shapes.append(tuple(range(len(shapes), len(shapes) + len(lk.shapes))))
         shapes += lk.shapes

@@ -1,8 +1,8 @@
 """Generate the project hand URDF (and a small test gripper) with convex collision meshes.
 
-Run ``python -m graspstate.common.models.make_hand [--out DIR]``: writes
-``common/models/hand/graspstate_hand.urdf`` and ``common/models/hand/meshes/*.obj``. Deterministic:
-the same code gives byte-identical files.
+Run ``python -m graspstate.common.models.make_hand [--out DIR]``: writes ``graspstate_hand.urdf``
+and ``meshes/*.obj`` into the package folder ``graspstate/common/models/hand/`` (by default).
+Deterministic: the same code gives byte-identical files.
 
 The hand: a palm, a thumb and three fingers (index, middle, ring), sized like a human hand, four
 revolute joints per digit (16 joints). Root link ``palm`` is the palm frame P (see
@@ -296,6 +296,7 @@ def _inertial(parent: ET.Element, meshes: list[trimesh.Trimesh]) -> None:
     el = ET.SubElement(parent, "inertial")
     if meshes:
         body = trimesh.util.concatenate(meshes)
+        assert isinstance(body, trimesh.Trimesh)  # a list of meshes joins into one mesh
         body.density = DENSITY_KG_M3
         mass, com, inertia = float(body.mass), body.center_mass, body.moment_inertia.copy()
         # Round-off in the products of inertia would make the file differ between platforms.

@@ -46,7 +46,7 @@ class ObjectModelError(ValueError):
 
 
 def _frozen(a: ArrayLike, dtype: type) -> NDArray:
-    out = np.array(a, dtype=dtype)
+    out: NDArray = np.array(a, dtype=dtype)
     out.flags.writeable = False  # models are shared through the load cache
     return out
 

@@ -16,6 +16,7 @@ import math
 import re
 import threading
 from collections.abc import Callable
+from typing import Any
 
 SONAME = "libapriltag.so.3"
 DEBIAN_PACKAGE = "libapriltag3"
@@ -178,9 +179,10 @@ def free_image(im: object) -> None:
         _LIBC.free(im)
 
 
-def family_functions(lib: ctypes.CDLL, family: str) -> tuple[Callable[[], object],
-                                                               Callable[[object], None]]:
-    """``{family}_create`` and ``{family}_destroy`` with their prototypes."""
+def family_functions(lib: ctypes.CDLL, family: str) -> tuple[Callable[[], Any],
+                                                               Callable[[Any], None]]:
+    """``{family}_create`` and ``{family}_destroy`` with their prototypes (``create`` returns a
+    ``FamilyP``; typed ``Any`` as ctypes pointer types are not expressible statically)."""
     try:
         create, destroy = getattr(lib, f"{family}_create"), getattr(lib, f"{family}_destroy")
     except AttributeError as e:

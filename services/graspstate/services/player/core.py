@@ -18,9 +18,13 @@ from graspstate.common.messages import KEYS
 class Recorded(Protocol):
     """What the scheduler needs of a recorded message (``RecordingReader.messages`` yields it)."""
 
-    key: str
-    stamp_ns: int
-    data: bytes
+    # Read-only members, so frozen dataclasses (RecordedMessage) conform.
+    @property
+    def key(self) -> str: ...
+    @property
+    def stamp_ns(self) -> int: ...
+    @property
+    def data(self) -> bytes: ...
 
 
 @dataclass(frozen=True, slots=True)

@@ -18,7 +18,7 @@ import threading
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Protocol, cast
 
 import msgspec
 
@@ -138,7 +138,7 @@ class SampleRecorder:
     def _run(self) -> None:
         try:
             while (item := self._queue.get()) is not _STOP:
-                key, data = item  # type: ignore[misc]
+                key, data = cast(tuple[str, bytes], item)
                 self._write(key, data)
         except BaseException as exc:  # keep the process alive; the service reports it at exit
             self.error = exc

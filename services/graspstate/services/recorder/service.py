@@ -94,12 +94,13 @@ def _record(args: argparse.Namespace, session: zenoh.Session, patterns: list[str
     try:
         subs = [session.declare_subscriber(p, on_sample) for p in patterns]
         stats_key = transport.key(args.namespace, STATS_SUFFIX)
-        subs.append(session.declare_queryable(stats_key, on_stats_query))
+        stats = session.declare_queryable(stats_key, on_stats_query)
         with transport.declare_health(session, args.namespace, "recorder"):
             log.info("recording %s to %s", ", ".join(patterns), args.output)
             transport.wait_for_shutdown(flag)
         for sub in subs:  # no sample after this, so the queue's end is final
             sub.undeclare()
+        stats.undeclare()
     finally:
         log.info("closed %s: %s", args.output, recorder.close().summary())
     return 1 if recorder.error is not None else 0

@@ -18,7 +18,7 @@ frame at the first step at or after each multiple of the camera period.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Generator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -117,7 +117,7 @@ class Simulation:
                   else self.config.init_offset)
         return drv.offset_pose(X_PO_true, np.asarray(offset, dtype=float))
 
-    def messages(self) -> Iterator[tuple[str, Message]]:
+    def messages(self) -> Generator[tuple[str, Message], None, None]:
         """Every message of the run, in stamp order (for equal stamps: scene, joints, truth,
         camera info, image)."""
         sc, d, dv = self.scene, self.data, self.driver

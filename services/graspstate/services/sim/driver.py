@@ -44,7 +44,8 @@ KEY_TRUTH = "sim/ground_truth"
 
 @dataclass(frozen=True)
 class DriverConfig:
-    """Noise and rates of the simulated sensors (SI units; defaults as in BRIEF §6)."""
+    """Noise and rates of the simulated sensors (SI units; defaults after the paper's
+    experiments, Section IV)."""
 
     joint_rate_hz: float = 200.0
     camera_rate_hz: float = 10.0

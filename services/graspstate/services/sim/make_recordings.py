@@ -54,16 +54,20 @@ class _Portrait:
 
 def first_and_last_frames(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """The first and last camera images of a recording, decoded to RGB."""
-    frames = []
+    frames: list[Image] = []
     with RecordingReader(path) as reader:
         keys = [c.key for c in reader.channels() if c.key.endswith("camera/image")]
         for m in reader.messages(keys=keys):
-            frames.append(m.message)
+            if isinstance(m.message, Image):
+                frames.append(m.message)
     if not frames:
         raise RuntimeError(f"{path}: no camera images")
 
     def rgb(img: Image) -> np.ndarray:
-        return cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1]
+        bgr = cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise RuntimeError(f"{path}: a camera image (stamp {img.stamp_ns}) does not decode")
+        return np.ascontiguousarray(bgr[:, :, ::-1])
 
     return rgb(frames[0]), rgb(frames[-1])
 

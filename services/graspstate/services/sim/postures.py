@@ -21,7 +21,7 @@ _JOINTS = {"index": ("abd", "mcp", "pip", "dip"), "middle": ("abd", "mcp", "pip"
 
 def posture(**digits: tuple[float, float, float, float]) -> dict[str, float]:
     """Joint targets from per-digit tuples, e.g. ``posture(index=(0, 1.2, 1.0, 0.5))``."""
-    out = {}
+    out: dict[str, float] = {}
     for digit, values in digits.items():
         out |= {f"{digit}_{j}": float(v) for j, v in zip(_JOINTS[digit], values, strict=True)}
     return out
