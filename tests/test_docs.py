@@ -2,8 +2,8 @@
 
 Every backquoted path from the repository's top (``common/...``, ``docs/...``, ...) with a file
 extension, in the README, ``docs/``, ``launch/`` and the docstrings and comments of the source
-tree, must exist in the repository, and every backquoted dotted name starting with ``graspstate.`` must
-import (a module, or an attribute of one).
+tree, must exist in the repository, and every backquoted dotted name starting with
+``graspstate.`` must import (a module, or an attribute of one).
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ DOCS = [*REPO.glob("*.md"), *REPO.glob("docs/*.md"), *REPO.glob("launch/*.md")]
 SOURCES = [p for root in ("common", "services", "cli") for p in (REPO / root).rglob("*.py")]
 NAME = re.compile(r"`~?(graspstate(?:\.\w+)+)`")
 TOP = ("common", "services", "cli", "docs", "tests", "schemas", "launch", "recordings", ".ci")
-PATH = re.compile(r"`((?:%s)/[\w./*-]*\.(?:py|md|yaml|json|urdf|mcap|png|obj|toml))`"
-                  % "|".join(re.escape(t) for t in TOP))
+_TOPS = "|".join(re.escape(t) for t in TOP)
+PATH = re.compile(rf"`((?:{_TOPS})/[\w./*-]*\.(?:py|md|yaml|json|urdf|mcap|png|obj|toml))`")
 
 
 def _resolves(dotted: str) -> bool:
