@@ -155,8 +155,8 @@ def test_warped_tag_corners_follow_the_homography(detector: AprilTagDetector, wa
     W = {
         "rotate30": np.vstack([cv2.getRotationMatrix2D((320.0, 240.0), 30.0, 1.0), [0, 0, 1]]),
         "perspective": cv2.getPerspectiveTransform(
-            np.float32([[0, 0], [640, 0], [640, 480], [0, 480]]),
-            np.float32([[40, 30], [600, 0], [560, 470], [70, 440]])),
+            np.array([[0, 0], [640, 0], [640, 480], [0, 480]], np.float32),
+            np.array([[40, 30], [600, 0], [560, 470], [70, 440]], np.float32)),
         "shrink": np.array([[0.45, 0.08, 60.0], [-0.05, 0.4, 90.0], [0.0, 0.0, 1.0]]),
     }[warp]
     warped = cv2.warpPerspective(canvas, W, (640, 480), flags=cv2.INTER_LINEAR,
@@ -337,10 +337,11 @@ def ketchup_frames() -> list[tuple[np.ndarray, CameraInfo, GroundTruth]]:
             elif isinstance(m.message, GroundTruth):
                 truth.append(m.message)
     stamps = np.array([g.stamp_ns for g in truth])
-    out = []
+    out: list[tuple[np.ndarray, CameraInfo, GroundTruth]] = []
     for img in images[::4]:
         gt = truth[int(np.argmin(np.abs(stamps - img.stamp_ns)))]
         grey = cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_GRAYSCALE)
+        assert grey is not None
         out.append((grey, infos[img.stamp_ns], gt))
     assert len(out) >= 45 and out[0][0].shape == (480, 640)
     return out

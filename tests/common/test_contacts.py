@@ -7,7 +7,9 @@ built in tmp_path for the analytic cases.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 import pytest
@@ -153,10 +155,11 @@ def test_link_touching_two_pieces_keeps_its_deepest(tmp_path: Path,
     ws = probe.new_workspace()
     cands = contacts_from_gjk(probe, ws, box_object, X_PO, q)
     X_PF = probe.link_poses(q, ws)[0]
-    per_piece = [link_object_distance(probe, 0, X_PF, box_object, X_PO, [k]) for k in (0, 1)]
-    assert per_piece[0].distance_m < per_piece[1].distance_m < 0.0  # both penetrate
+    near0, near1 = (link_object_distance(probe, 0, X_PF, box_object, X_PO, [k]) for k in (0, 1))
+    assert near0 is not None and near1 is not None
+    assert near0.distance_m < near1.distance_m < 0.0  # both penetrate
     assert len(cands) == 1 and cands.piece_index[0] == 0
-    assert cands.distance_m[0] == pytest.approx(per_piece[0].distance_m, abs=1e-12)
+    assert cands.distance_m[0] == pytest.approx(near0.distance_m, abs=1e-12)
 
 
 # --------------------------------------------------------------------------------------------
@@ -170,6 +173,7 @@ def _brute_force(hand: HandModel, obj: ObjectModel, X_PO: np.ndarray, q: np.ndar
     out = {}
     for li in range(len(hand.links)):
         p = link_object_distance(hand, li, X_PF[li], obj, X_PO)
+        assert p is not None
         if p.distance_m < max_d:
             out[li] = (p.piece, p.distance_m, p.c_o_P, p.c_f_P, p.normal_P)
     return out
@@ -226,7 +230,9 @@ def test_points_normal_and_sign_on_the_hand(hand: HandModel, shampoo: ObjectMode
             # vertex-face pairs, less where another direction is shorter.
             for extra in (2e-4, -2e-4):
                 shifted = fr.pose(np.eye(3), (extra - d) * n) @ X_PF[li]
-                after = link_object_distance(hand, li, shifted, shampoo, X_PO, [k]).distance_m
+                near = link_object_distance(hand, li, shifted, shampoo, X_PO, [k])
+                assert near is not None
+                after = near.distance_m
                 assert 0.0 < after / extra < 1.0 + 1e-3, (li, d, extra, after)
                 exact.append(abs(after - extra) < 2e-5)
             signs.append(d < 0)
@@ -371,7 +377,7 @@ def test_cost_grows_with_near_pairs_not_all_pairs(hand: HandModel,
     calls = []
     real = coal.distance
 
-    def counting(*args):  # type: ignore[no-untyped-def]
+    def counting(*args: object) -> float:
         calls.append(1)
         return real(*args)
 
@@ -390,10 +396,13 @@ def test_cost_grows_with_near_pairs_not_all_pairs(hand: HandModel,
     assert n_far == 0 and 0 < n_near < 0.5 * out["all_pairs"], (n_far, n_near, out)
 
 
-def _in_fresh_thread(fn):  # type: ignore[no-untyped-def]
+T = TypeVar("T")
+
+
+def _in_fresh_thread(fn: Callable[[], T]) -> T:
     """``fn()`` run in a new thread: its per-thread tables (and remembered distances) are new."""
     import threading
-    out = []
+    out: list[T] = []
     th = threading.Thread(target=lambda: out.append(fn()))
     th.start()
     th.join()
@@ -424,8 +433,10 @@ def test_remembered_distances_never_change_the_result(hand: HandModel,
 
     warm = _in_fresh_thread(run_all)
     for i, (q, X) in enumerate(states):
-        cold = _in_fresh_thread(lambda q=q, X=X: contacts_from_gjk(
-            hand, hand.new_workspace(), shampoo, X, q))
+        def cold_run(q: np.ndarray = q, X: np.ndarray = X) -> ContactCandidates:
+            return contacts_from_gjk(hand, hand.new_workspace(), shampoo, X, q)
+
+        cold = _in_fresh_thread(cold_run)
         for name in ("link_index", "piece_index", "distance_m", "c_o_P", "c_f_P", "normal_P",
                      "J"):
             np.testing.assert_array_equal(getattr(warm[i], name), getattr(cold, name))
@@ -436,7 +447,7 @@ def test_remembered_distances_never_change_the_result(hand: HandModel,
     calls = []
     real = coal.distance
 
-    def counting(*args):  # type: ignore[no-untyped-def]
+    def counting(*args: object) -> float:
         calls.append(1)
         return real(*args)
 

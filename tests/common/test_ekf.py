@@ -1,12 +1,14 @@
-"""The EKF math (common/estimation/ekf.py) on real hands, objects, coal and pinocchio."""
+"""The EKF math (graspstate.common.estimation.ekf) on real hands, objects, coal and pinocchio."""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
+from numpy.typing import ArrayLike
 
 from graspstate.common import frames as fr
 from graspstate.common.estimation import ekf
@@ -54,7 +56,8 @@ def test_state_snapshots_are_immutable() -> None:
 
 
 def _update_until_still(hand: HandModel, obj: ObjectModel, state: ekf.EkfState, q: np.ndarray,
-                        cfg: EkfConfig, select, n: int = 5) -> tuple[ekf.EkfState, object]:
+                        cfg: EkfConfig, select: Callable[[ContactCandidates], ArrayLike],
+                        n: int = 5) -> tuple[ekf.EkfState, ContactCandidates]:
     """Updates at a still hand, contacts re-run at each new state; ``select(cands) -> mask``."""
     ws = hand.new_workspace()
     for _ in range(n):

@@ -1,4 +1,4 @@
-"""GraspEKF stepping on JointState messages (common/estimation/estimator.py)."""
+"""GraspEKF stepping on JointState messages (graspstate.common.estimation.estimator)."""
 
 from __future__ import annotations
 
@@ -75,13 +75,16 @@ def test_penetration_resolved_and_torque_contacts_used(gripper) -> None:
         for k in range(1, 6):
             est = f.step(_js(k * 1_000_000))
         assert est is not None and est.mode == mode.value
+        assert f.state is not None
         assert abs(f.state.X_PO[1, 3]) < 0.0005, mode
         links = {c.link: c for c in est.contacts}
         if mode is Mode.JOINTS_TORQUE:
             # both fingers: the right one through its torque (accepted although not touching)
             assert set(links) == {"left", "right"}
             assert all(c.force_N is not None for c in est.contacts)
-            assert links["right"].force_N[1] > 5.0  # pushes the box towards +y
+            right_force = links["right"].force_N
+            assert right_force is not None
+            assert right_force[1] > 5.0  # pushes the box towards +y
         cov = np.array(est.pose_covariance).reshape(6, 6)
         assert cov[1, 1] < 1e-6 and len(est.bias_rad) == 2
 
@@ -89,6 +92,7 @@ def test_penetration_resolved_and_torque_contacts_used(gripper) -> None:
 def test_torque_mode_without_torques_falls_back_to_kinematic_contacts(gripper) -> None:
     f = _filter(gripper, Mode.JOINTS_TORQUE, update_rate_hz=None)
     est = f.step(_js(1_000_000, tau=None))
+    assert est is not None
     assert "no_torque" in est.flags and [c.link for c in est.contacts] == ["left"]
 
 
@@ -96,6 +100,7 @@ def test_rigid_keeps_the_initial_estimate(gripper) -> None:
     f = _filter(gripper, "rigid")
     for k in range(1, 20):
         est = f.step(_js(k * 1_000_000, q=(BOX_HALF_M + 0.001 * k, BOX_HALF_M - 0.001 * k)))
+    assert est is not None
     assert est.X_PO.p_m == pytest.approx([0.0, 0.006, 0.0])
     assert est.contacts == [] and f.stats.fused == 19
 
@@ -112,8 +117,10 @@ def test_decimated_steps_hold_the_last_estimate(gripper) -> None:
     f = _filter(gripper, Mode.JOINTS, update_rate_hz=100.0)
     ests = [f.step(_js(k * 1_000_000)) for k in range(1, 32)]  # 1 kHz for 30 ms
     assert f.stats.fused == 4 and f.stats.held == 27  # at 1, 11, 21, 31 ms
-    assert "held" in ests[1].flags and ests[1].X_PO == ests[0].X_PO
-    assert ests[1].stamp_ns == 2_000_000 and ests[10].flags == []
+    first, held, later = ests[0], ests[1], ests[10]
+    assert first is not None and held is not None and later is not None
+    assert "held" in held.flags and held.X_PO == first.X_PO
+    assert held.stamp_ns == 2_000_000 and later.flags == []
 
 
 def test_moving_fingers_carry_the_estimate(gripper) -> None:
@@ -122,6 +129,7 @@ def test_moving_fingers_carry_the_estimate(gripper) -> None:
     for k in range(101):
         s = 0.005 * k / 100
         est = f.step(_js(1_000_000 * (k + 1), q=(BOX_HALF_M + s, BOX_HALF_M - s)))
+    assert est is not None
     assert est.X_PO.p_m[1] == pytest.approx(0.005, abs=5e-4)
 
 
@@ -131,6 +139,7 @@ def test_joint_order_by_name_and_unknown_names(gripper) -> None:
     q = (BOX_HALF_M + 0.002, BOX_HALF_M)
     ea = a.step(_js(1_000_000, q=q))
     eb = b.step(_js(1_000_000, q=q[::-1], tau=SQUEEZE[::-1], names=NAMES[::-1]))
+    assert ea is not None and eb is not None
     assert ea.X_PO == eb.X_PO
     assert a.step(_js(2_000_000, names=["left_slide", "wrist"])) is None
     assert a.stats.bad_names == 1
@@ -156,6 +165,7 @@ def test_touch_distance_makes_near_links_kinematic_contacts(gripper) -> None:
         f = _filter(gripper, Mode.JOINTS, offset=(0.0, 0.0003, 0.0), update_rate_hz=None,
                     touch_distance_m=touch)
         est = f.step(_js(1_000_000, tau=None))
+        assert est is not None
         links[touch] = sorted(c.link for c in est.contacts)
     assert links == {0.0: ["left"], 0.001: ["left", "right"]}
 
@@ -170,6 +180,7 @@ def test_contact_depth_is_the_rest_penetration(gripper) -> None:
                     contact_depth_m=depth)
         for k in range(1, 30):
             est = f.step(_js(k * 1_000_000, q=far, tau=None))
+        assert est is not None
         ends[depth] = est.X_PO.p_m[1]
     assert ends[0.0] == pytest.approx(0.0, abs=1e-4)
     assert ends[0.0005] == pytest.approx(0.0005, abs=1e-4)

@@ -19,7 +19,7 @@ from graspstate.common.evaluation import (
     score,
 )
 from graspstate.common.grasp_synthesis import scene_init
-from graspstate.common.messages import GroundTruth, JointState, Pose
+from graspstate.common.messages import GraspEstimate, GroundTruth, JointState, Pose
 from graspstate.common.recording import RecordingReader, RecordingWriter
 from tests.common.grasp_scenes import (
     BOX_HALF_M,
@@ -139,6 +139,7 @@ def test_eval_cli_json_and_record(gripper_recording: Path, tmp_path: Path, capsy
                       "graspstate/eval/joints+torque/estimate": 301,
                       "graspstate/sim/ground_truth": 151}
     first = next(RecordingReader(out).messages(keys=["eval/joints+torque/estimate"]))
+    assert isinstance(first.message, GraspEstimate)
     assert first.stamp_ns == 10**9 and first.message.contacts  # contacts recorded
     # Human table, first 0.5 s only.
     assert main(["eval", str(gripper_recording), "--duration", "0.5"]) == 0

@@ -1,4 +1,4 @@
-"""Conventions of common/frames.py checked against pinocchio and finite differences."""
+"""Conventions of graspstate.common.frames checked against pinocchio and finite differences."""
 
 import numpy as np
 import pinocchio as pin

@@ -71,7 +71,7 @@ def check(ans, d: float, p1: np.ndarray | None, p2: np.ndarray | None, X_AW: np.
 def test_sphere_box_separated(make_box, X_AW: np.ndarray, center: np.ndarray) -> None:
     r = 0.015
     q = closest_on_box(center, HALF)
-    gap = np.linalg.norm(center - q)
+    gap = float(np.linalg.norm(center - q))
     assert gap > r  # the case is separated
     p2 = center + r * (q - center) / gap
     ans = distance_answer(make_box(HALF), X_AW, coal.Sphere(r), X_AW @ translation(center))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any
+from typing import Any, TypeVar
 
 import msgspec
 import numpy as np
@@ -95,7 +95,10 @@ def grasp_estimates(draw: st.DrawFn) -> m.GraspEstimate:
 GENERATED = [joint_states(), contact_sets(), feature_sets(), grasp_estimates()]
 
 
-def round_trip(msg: m.Message) -> m.Message:
+M = TypeVar("M", bound=m.Message)
+
+
+def round_trip(msg: M) -> M:
     return m.decode(type(msg), m.encode(msg))
 
 
@@ -217,7 +220,8 @@ def test_non_messages_are_rejected_naming_the_type(data: bytes) -> None:
 
 @pytest.mark.parametrize(("make", "field"), [
     (lambda: m.JointState(stamp_ns=True, names=[], q_rad=[]), "stamp_ns"),
-    (lambda: m.JointState(stamp_ns=np.int64(3), names=[], q_rad=[]), "stamp_ns"),
+    (lambda: m.JointState(stamp_ns=np.int64(3), names=[], q_rad=[]),  # type: ignore[arg-type]
+     "stamp_ns"),
     (lambda: m.JointState(stamp_ns=1, names=["a"], q_rad=[np.float64(0.1)]), "q_rad"),
     (lambda: m.JointState(stamp_ns=1, names=["a"], q_rad=[False]), "q_rad"),
     (lambda: m.JointState(stamp_ns=1, names=["a"], q_rad=[10**400]), "q_rad"),

@@ -12,7 +12,9 @@ import signal
 import subprocess
 import sys
 import tempfile
+from collections.abc import Iterable, Sequence
 from pathlib import Path
+from typing import TypedDict, Unpack
 
 import pytest
 from hypothesis import given, settings
@@ -51,18 +53,37 @@ def session(n: int = 300, shuffle: bool = True) -> list[tuple[str, m.Message]]:
     return out
 
 
-def write(path: Path, items: list[tuple[str, m.Message]], **kw: object) -> Path:
+class WriterOptions(TypedDict, total=False):
+    """The keyword arguments of :class:`RecordingWriter`."""
+
+    chunk_size: int
+    compression: str
+    flush_every_chunk: bool
+    fsync: bool
+
+
+class ReadFilters(TypedDict, total=False):
+    """The keyword arguments of :meth:`RecordingReader.messages`."""
+
+    keys: Iterable[str] | None
+    start_ns: int | None
+    end_ns: int | None
+    decode: bool
+
+
+def write(path: Path, items: Sequence[tuple[str, m.Message]],
+          **kw: Unpack[WriterOptions]) -> Path:
     with RecordingWriter(path, **kw) as w:
         for key, msg in items:
             w.write(key, msg)
     return path
 
 
-def time_order(items: list[tuple[str, m.Message]]) -> list[tuple[str, m.Message]]:
+def time_order(items: Sequence[tuple[str, m.Message]]) -> list[tuple[str, m.Message]]:
     return sorted(items, key=lambda kv: kv[1].stamp_ns)  # stable: equal stamps in write order
 
 
-def read_all(path: Path, **kw: object) -> list[tuple[str, m.Message | None]]:
+def read_all(path: Path, **kw: Unpack[ReadFilters]) -> list[tuple[str, m.Message | None]]:
     return [(r.key, r.message) for r in RecordingReader(path).messages(**kw)]
 
 
@@ -89,6 +110,7 @@ def test_file_layout_follows_the_spec(tmp_path: Path) -> None:
     with open(path, "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
+        assert summary is not None
         assert {c.topic for c in summary.channels.values()} == {JS, EST, GT, SCENE}
         for ch in summary.channels.values():
             schema = summary.schemas[ch.schema_id]
@@ -254,7 +276,12 @@ def key_seq(key: str, msg: m.Message | None) -> tuple[str, int]:
     return key, msg.seq
 
 
-def assert_prefix_recovered(path: Path, items: list[tuple[str, m.Message]], expected: int,
+def stamp_of(msg: m.Message | None) -> int:
+    assert msg is not None
+    return msg.stamp_ns
+
+
+def assert_prefix_recovered(path: Path, items: Sequence[tuple[str, m.Message]], expected: int,
                             complete: bool = False) -> None:
     """``path`` yields exactly the first ``expected`` written messages, each one intact."""
     reader = RecordingReader(path)
@@ -264,7 +291,7 @@ def assert_prefix_recovered(path: Path, items: list[tuple[str, m.Message]], expe
     original = {key_seq(k, msg): msg for k, msg in items}
     assert all(msg == original[key_seq(k, msg)] for k, msg in got)  # intact
     assert {key_seq(k, msg) for k, msg in got} == {key_seq(k, msg) for k, msg in items[:expected]}
-    assert [kv[1].stamp_ns for kv in got] == sorted(kv[1].stamp_ns for kv in got)
+    assert [stamp_of(kv[1]) for kv in got] == sorted(stamp_of(kv[1]) for kv in got)
     assert sum(c.count for c in reader.channels()) == len(got)
 
 
@@ -275,7 +302,9 @@ def test_truncated_file_is_read_up_to_its_last_complete_chunk(tmp_path: Path) ->
     layout = chunk_layout(full)
     assert len(layout) > 10
     with open(full, "rb") as f:
-        last = make_reader(f).get_summary().chunk_indexes[-1]
+        summary = make_reader(f).get_summary()
+        assert summary is not None
+        last = summary.chunk_indexes[-1]
     data_end = last.chunk_start_offset + last.chunk_length + last.message_index_length
     assert data[data_end] == 0x0F  # the data end record (13 bytes), then the summary
     cuts = {8, 9, 30, len(data) - 1, len(data) - 9, *range(8, len(data), len(data) // 13)}

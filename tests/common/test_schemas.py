@@ -24,7 +24,8 @@ from graspstate.common import schemas
 REPO = Path(__file__).resolve().parents[2]
 
 _ANNOTATIONS = {"title", "description", "default", "contentEncoding", "$defs", "$ref"}
-_TYPES = {"object": dict, "array": list, "string": str, "null": type(None), "boolean": bool}
+_TYPES: dict[str, type] = {"object": dict, "array": list, "string": str, "null": type(None),
+                           "boolean": bool}
 
 
 def validate(value: Any, schema: dict[str, Any], root: dict[str, Any]) -> None:
@@ -144,7 +145,7 @@ def test_nested_structs_are_checked_through_refs() -> None:
     for path, value in ((("X_PO", "p_m"), "up"), (("contacts", 0, "distance_m"), None),
                         (("contacts", 0, "link"), 3), (("X_PO", "extra"), 1.0)):
         bad = copy.deepcopy(good)
-        target = bad
+        target: Any = bad  # a JSON value: nested dicts and lists
         for p in path[:-1]:
             target = target[p]
         target[path[-1]] = value

@@ -173,7 +173,11 @@ def test_torque_core_messages(hand: HandModel) -> None:
                                              messages.encode(contact_set)), tau, hand, 5, 1)
     back = messages.decode(messages.TorqueContacts, messages.encode(out))
     assert [c.link for c in back.contacts] == [hand.links[tips[k][0]].name for k in (0, 2)]
-    np.testing.assert_allclose([c.force_N for c in back.contacts], lam[[0, 2]], atol=1e-8)
+    forces: list[list[float]] = []
+    for c in back.contacts:
+        assert c.force_N is not None  # set on every contact of a TorqueContacts
+        forces.append(c.force_N)
+    np.testing.assert_allclose(forces, lam[[0, 2]], atol=1e-8)
 
 
 # --------------------------------------------------------------------------------------------
@@ -291,7 +295,7 @@ def test_finger_chains_of_any_urdf(hand: HandModel, tmp_path) -> None:
     chains = finger_chains(hand)
     names = [link.name for link in hand.links]
     assert chains[names.index("palm")] == -1
-    fingers = {}
+    fingers: dict[int, set[str]] = {}
     for name, c in zip(names, chains, strict=True):
         if name != "palm":
             fingers.setdefault(c, set()).add(name.split("_")[0])
@@ -324,6 +328,7 @@ def test_torque_core_for_hand_matches_the_estimator() -> None:
         push = -cands.normal_P[gap_c] * rng.uniform(6.0, 20.0, size=(len(gap_c), 1))
         tau = np.einsum("kij,ki->j", cands.J[gap_c], push) + rng.normal(size=hand.nq) * 0.2
         used, forces = ekf.select_contacts(cands, tau)
+        assert forces is not None  # joints+torque with a tau: the torque stage ran
         accepted, core_forces = core.infer(cands, tau)
         used_links = [int(li) for li in used.link_index]
         # Every contact the service accepts is one the estimator uses, with the same force ...

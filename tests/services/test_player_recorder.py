@@ -8,6 +8,7 @@ import socket
 import threading
 import time
 from collections import defaultdict
+from collections.abc import Iterable
 from pathlib import Path
 
 import msgspec
@@ -55,8 +56,8 @@ def make_recording(path: Path, duration_s: float = 1.0) -> list[tuple[str, int, 
     return triples(RecordingReader(path).messages(decode=False))
 
 
-def triples(recs: object) -> list[tuple[str, int, bytes]]:
-    return [(r.key, r.stamp_ns, r.data) for r in recs]  # type: ignore[attr-defined]
+def triples(recs: Iterable[RecordedMessage]) -> list[tuple[str, int, bytes]]:
+    return [(r.key, r.stamp_ns, r.data) for r in recs]
 
 
 def per_key(items: list[tuple[str, int, bytes]]) -> dict[str, list[tuple[int, bytes]]]:
@@ -145,9 +146,14 @@ def test_sample_recorder_writes_good_payloads_and_counts_bad_ones(tmp_path: Path
     good = [m.encode(m.JointState(stamp_ns=100 + i, seq=i, names=["a"], q_rad=[0.1 * i]))
             for i in range(50)]
     recorder = SampleRecorder(RecordingWriter(path))
-    threads = [threading.Thread(target=lambda part=part: [  # submit from several threads
-        recorder.submit(f"{NS}/hand/joint_state", d) for d in part]) for part in (good[::2],
-                                                                                  good[1::2])]
+
+    def submit_all(part: list[bytes]) -> None:
+        for d in part:
+            recorder.submit(f"{NS}/hand/joint_state", d)
+
+    # submit from several threads
+    threads = [threading.Thread(target=submit_all, args=(part,))
+               for part in (good[::2], good[1::2])]
     for t in threads:
         t.start()
     for t in threads:

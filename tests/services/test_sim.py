@@ -214,6 +214,7 @@ def _tag_detections(run: Run, obj: ObjectModel, every: int = 1) -> tuple[int, in
             X_CO = frames.inverse(info.X_PC.matrix()) @ gt.X_PO.matrix()
             K = np.array(info.K).reshape(3, 3)
             grey = cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_GRAYSCALE)
+            assert grey is not None
             seen = {d.tag_id: d.corners_px for d in detector.detect(grey)}
             facing = found = False
             for tag in obj.tags:
@@ -323,6 +324,7 @@ def test_cli_rejects_bad_arguments(args: list[str], tmp_path: Path,
                                    monkeypatch: pytest.MonkeyPatch,
                                    capsys: pytest.CaptureFixture) -> None:
     monkeypatch.chdir(tmp_path)
+    rc: int | str | None
     try:
         rc = cli_main(["sim", *args])
     except SystemExit as exc:  # argparse

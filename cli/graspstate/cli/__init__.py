@@ -11,8 +11,13 @@ import argparse
 import importlib
 import os
 import sys
+from types import ModuleType
 
 from graspstate.common.log import setup_logging
+
+# third-party top-level module -> the extra that installs it (pyproject.toml)
+EXTRA_OF = {"mujoco": "sim", "cv2": "vision", "matplotlib": "plots", "coacd": "dev",
+            "trimesh": "dev", "manifold3d": "dev"}
 
 # command -> (module under graspstate.cli, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -26,6 +31,28 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+class MissingExtraError(RuntimeError):
+    """A command needs a package of an extra that is not installed."""
+
+
+def _command_module(name: str, parser: argparse.ArgumentParser | None = None) -> ModuleType:
+    """The module of command ``name`` (with its arguments added to ``parser``, if given);
+    MissingExtraError naming the package and the extra when a third-party package it needs is not
+    installed (e.g. ``sim`` on a robot PC)."""
+    try:
+        module = importlib.import_module(f"graspstate.cli.{COMMANDS[name][0]}")
+        if parser is not None:
+            module.add_arguments(parser)
+        return module
+    except ModuleNotFoundError as exc:
+        missing = (exc.name or "").split(".")[0]
+        if not missing or missing == "graspstate":
+            raise
+        extra = EXTRA_OF.get(missing, "all")
+        raise MissingExtraError(f"graspstate {name}: needs `{missing}`, which is not installed "
+                                f"(pip install 'graspstate[{extra}]')") from exc
+
+
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="graspstate",
@@ -33,10 +60,10 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         " features) as a Zenoh pipeline, with a MuJoCo simulator of the paper's experiments.")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for name, (module, help_text) in COMMANDS.items():
+    for name, (_module, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
-        if only is None or only == name:
-            importlib.import_module(f"graspstate.cli.{module}").add_arguments(p)
+        if only == name:
+            _command_module(name, p)
         else:
             p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
     return parser
@@ -50,9 +77,13 @@ def main(argv: list[str] | None = None) -> int:
         os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
     argv = sys.argv[1:] if argv is None else argv
     command = next((a for a in argv if a in COMMANDS), None)
-    args = build_parser(only=command).parse_args(argv)
-    setup_logging(args.verbose)
-    module = importlib.import_module(f"graspstate.cli.{COMMANDS[args.command][0]}")
+    try:
+        args = build_parser(only=command).parse_args(argv)
+        setup_logging(args.verbose)
+        module = _command_module(args.command)
+    except MissingExtraError as exc:
+        print(exc, file=sys.stderr)
+        return 2
     return int(module.run(args) or 0)
 
 

@@ -12,8 +12,6 @@ import math
 import sys
 from pathlib import Path
 
-from graspstate.services.sim.scenarios import SCENARIO_NAMES
-
 _BAR = 30
 
 
@@ -42,6 +40,8 @@ def _positive(text: str) -> float:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from graspstate.services.sim.scenarios import SCENARIO_NAMES  # MuJoCo: the sim extra
+
     parser.add_argument("scenario", choices=SCENARIO_NAMES, help="which experiment")
     parser.add_argument("--out", type=Path, required=True, help="MCAP file to write")
     parser.add_argument("--duration", type=_positive, default=None,

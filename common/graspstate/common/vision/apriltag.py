@@ -27,7 +27,6 @@ import weakref
 from dataclasses import dataclass
 from types import TracebackType
 
-import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -278,7 +277,9 @@ def tag_pose_pnp(det: TagDetection, corners_O: ArrayLike, K: ArrayLike,
     OpenCV coefficients (none by default). Solved with OpenCV's IPPE for squares in the tag's own
     frame, then refined by Levenberg-Marquardt on the reprojection error. Planar PnP of a small
     tag can flip between two poses when seen nearly frontally: IPPE returns the one with the
-    smaller reprojection error."""
+    smaller reprojection error. Needs OpenCV (the ``vision`` extra); detection does not."""
+    import cv2  # here, not at the top: the robot-PC install has no OpenCV
+
     corners_O = np.asarray(corners_O, dtype=float)
     K = np.asarray(K, dtype=float)
     if corners_O.shape != (4, 3) or not np.all(np.isfinite(corners_O)):
