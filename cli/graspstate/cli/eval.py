@@ -6,8 +6,14 @@ recording in the shape of the paper's Table I; ``--json``: one object
 ``{"recordings": [{"recording", "scenario", "results": [{"mode", "terminal_pos_err_mm",
 "terminal_rot_err_deg", "rms_pos_err_mm", "rms_rot_err_deg", "steps", "wall_s",
 "terminal_tilt_err_deg", "rms_tilt_err_deg", "terminal_pos_err_axial_mm",
-"terminal_pos_err_radial_mm"}]}]}`` (the last four: errors about and along the object's z_O
-axis removed or split off, see :mod:`graspstate.common.evaluation`).
+"terminal_pos_err_radial_mm", "initial_pos_err_mm", "initial_rot_err_deg", "mean_nees",
+"coverage_95"}]}]}`` (tilt, axial, radial: errors about and along the object's z_O axis removed
+or split off; NEES of the 6-D pose covariance: see :mod:`graspstate.common.evaluation`).
+``--monte-carlo N [--mc-seed S] [--jobs J]``: N initial estimates per recording drawn from its
+stated initial covariance, every mode on each, statistics per mode instead of one run (see
+:mod:`graspstate.common.monte_carlo`); ``--json`` results then carry ``mc_runs``,
+``median_pos_err_mm``, ``p95_pos_err_mm``, ``median_rot_err_deg``, ``p95_rot_err_deg``,
+``rms_*``, ``converged_share``, ``diverged``, ``mean_nees``, ``nees_band``, ``coverage_95``.
 ``--record OUT.mcap`` writes every mode's estimates (key ``graspstate/eval/<mode>/estimate``) and
 the ground truth; with several recordings, one file each: ``OUT-<recording stem>.mcap``.
 Exit status: 0, or 2 for a recording that cannot be read or bad arguments (one line on stderr).
@@ -18,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 import yaml
@@ -31,6 +38,7 @@ from graspstate.common.evaluation import (
     evaluate_recording,
 )
 from graspstate.common.log import get_logger
+from graspstate.common.monte_carlo import MonteCarloResult, monte_carlo
 from graspstate.common.recording import RecordingWriter
 
 log = get_logger("cli.eval")
@@ -48,6 +56,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="only the first S seconds of each recording")
     parser.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
                         help="override an EKF parameter (see graspstate.common.estimation.config)")
+    parser.add_argument("--monte-carlo", type=int, default=None, metavar="N",
+                        help="N initial estimates drawn from each recording's stated initial "
+                             "covariance, every mode on each: statistics instead of one run")
+    parser.add_argument("--mc-seed", type=int, default=0, metavar="S",
+                        help="seed of the Monte Carlo draws (default: %(default)s)")
+    parser.add_argument("--jobs", type=int, default=None, metavar="J",
+                        help="worker processes for the Monte Carlo (default: one per core)")
 
 
 def parse_modes(text: str) -> tuple[Mode, ...]:
@@ -113,13 +128,61 @@ def format_table(res: RecordingResult) -> str:
     return "\n".join(lines)
 
 
+def format_mc_table(res: MonteCarloResult) -> str:
+    """One recording's Monte Carlo statistics, one row per mode."""
+    s0 = res.summaries[0]
+    lo, hi = s0.nees_band
+    lines = [f"{Path(res.recording).name}: scenario {res.scenario}, {res.duration_s:.1f} s, "
+             f"{s0.mc_runs} runs (NEES 95 % band for {s0.mc_runs} runs: {lo:.2f}..{hi:.2f})",
+             f"{'mode':<15}{'pos med':>8}{'p95':>7}{'rot med':>8}{'p95':>7}{'tilt':>6}"
+             f"{'RMS mm':>8}{'RMS deg':>8}{'closer':>7}{'div':>4}{'NEES':>8}{'cov95':>6}"]
+    for s in res.summaries:
+        lines.append(f"{s.mode:<15}{s.median_pos_err_mm:>8.1f}{s.p95_pos_err_mm:>7.1f}"
+                     f"{s.median_rot_err_deg:>8.1f}{s.p95_rot_err_deg:>7.1f}"
+                     f"{s.median_tilt_err_deg:>6.1f}{s.rms_pos_err_mm:>8.1f}"
+                     f"{s.rms_rot_err_deg:>8.1f}{s.converged_share:>7.2f}{s.diverged:>4d}"
+                     f"{s.mean_nees:>8.1f}{s.coverage_95:>6.2f}")
+    lines.append("(terminal errors in mm and deg: median and 95th percentile over the runs; "
+                 "closer: share of runs ending closer than they started; div: diverged runs)")
+    return "\n".join(lines)
+
+
+def _run_monte_carlo(args: argparse.Namespace, modes: tuple[Mode, ...],
+                     config: EkfConfig) -> int:
+    if args.record is not None:
+        print("graspstate eval: --record and --monte-carlo do not go together", file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    try:
+        results = monte_carlo(args.recordings, modes, args.monte_carlo, seed=args.mc_seed,
+                              config=config, duration_s=args.duration, jobs=args.jobs)
+    except (ValueError, OSError) as exc:
+        print(f"graspstate eval: {exc}".replace("\n", " "), file=sys.stderr)
+        return 2
+    wall = time.perf_counter() - t0
+    if args.json:
+        print(json.dumps({"recordings": [r.to_json() for r in results], "mc_seed": args.mc_seed,
+                          "wall_s": round(wall, 2)}))
+    else:
+        print("\n\n".join(format_mc_table(r) for r in results))
+        print(f"\nMonte Carlo: {len(results)} recordings x {args.monte_carlo} runs in "
+              f"{wall:.1f} s")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     try:
         modes = parse_modes(args.modes)
         config = parse_params(args.param)
+        if args.monte_carlo is not None and args.monte_carlo < 1:
+            raise ValueError(f"--monte-carlo {args.monte_carlo}: expected N >= 1")
+        if args.jobs is not None and args.jobs < 1:
+            raise ValueError(f"--jobs {args.jobs}: expected J >= 1")
     except ValueError as exc:
         print(f"graspstate eval: {exc}", file=sys.stderr)
         return 2
+    if args.monte_carlo is not None:
+        return _run_monte_carlo(args, modes, config)
     several = len(args.recordings) > 1
     results = []
     for path in args.recordings:

@@ -34,6 +34,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
@@ -41,7 +42,7 @@ from graspstate.common import frames as fr
 from graspstate.common.estimation.config import EkfConfig
 from graspstate.common.estimation.estimator import GraspEKF, Mode
 from graspstate.common.log import get_logger
-from graspstate.common.messages import GraspEstimate, GroundTruth, JointState, SceneInit
+from graspstate.common.messages import GraspEstimate, GroundTruth, JointState, Pose, SceneInit
 from graspstate.common.models.hand import DEFAULT_HAND_URDF, HandModel
 from graspstate.common.models.objects import ObjectModel
 from graspstate.common.recording import RecordingError, RecordingReader
@@ -72,6 +73,12 @@ class ModeResult:
     rms_tilt_err_deg: float = math.nan
     terminal_pos_err_axial_mm: float = math.nan  # |error . z_O true| (mm)
     terminal_pos_err_radial_mm: float = math.nan  # error across z_O (mm)
+    initial_pos_err_mm: float = math.nan  # at the first scored ground truth
+    initial_rot_err_deg: float = math.nan
+    # Consistency of the 6-D pose covariance: NEES = delta^T P^-1 delta with the error in the
+    # EKF's convention (X_true = retract(X_est, delta)), over the scored ground-truth stamps.
+    mean_nees: float = math.nan
+    coverage_95: float = math.nan  # share of stamps with NEES <= chi2_6(0.95): truth in 95 % set
 
     def to_json(self) -> dict[str, Any]:
         """JSON-ready: floats rounded, NaN (nothing to score) as null."""
@@ -97,15 +104,26 @@ class RecordingResult:
 
 
 class Track:
-    """Poses over time, appended in time order: stamps (ns) and 4x4 poses."""
+    """Poses over time, appended in time order: stamps (ns), 4x4 poses and, for estimates, the
+    6x6 pose covariances (the EKF's error state: position m, rotation vector rad, in P)."""
 
     def __init__(self) -> None:
         self._stamps: list[int] = []
         self._X: list[F64] = []
+        self._cov: list[F64] = []
 
-    def append(self, stamp_ns: int, X: F64) -> None:
+    def append(self, stamp_ns: int, X: F64, cov: F64 | None = None) -> None:
         self._stamps.append(stamp_ns)
         self._X.append(X)
+        if cov is not None:
+            self._cov.append(cov)
+
+    @property
+    def covariances(self) -> F64 | None:
+        """(n, 6, 6), or None unless every pose came with one."""
+        if not self._cov or len(self._cov) != len(self._X):
+            return None
+        return np.asarray(self._cov).reshape(-1, 6, 6)
 
     def __len__(self) -> int:
         return len(self._stamps)
@@ -157,12 +175,30 @@ def score(mode: str, estimates: Track, truth: Track, steps: int, wall_s: float) 
     pos_mm, rot_deg = errs[:, 0] * 1e3, np.degrees(errs[:, 1])
     tilt, axial, radial = axis_errors(X_true, X_est)
     tilt_deg = np.degrees(tilt)
+    mean_nees = coverage = nan
+    covs = estimates.covariances
+    if covs is not None:
+        nees = pose_nees(X_true, X_est, covs[nearest_indices(t_e, t_g[keep])])
+        mean_nees, coverage = float(np.mean(nees)), float(np.mean(nees <= CHI2_6_95))
     return ModeResult(mode, float(pos_mm[-1]), float(rot_deg[-1]),
                       float(np.sqrt(np.mean(pos_mm**2))), float(np.sqrt(np.mean(rot_deg**2))),
                       steps, wall_s, terminal_tilt_err_deg=float(tilt_deg[-1]),
                       rms_tilt_err_deg=float(np.sqrt(np.mean(tilt_deg**2))),
                       terminal_pos_err_axial_mm=float(axial[-1] * 1e3),
-                      terminal_pos_err_radial_mm=float(radial[-1] * 1e3))
+                      terminal_pos_err_radial_mm=float(radial[-1] * 1e3),
+                      initial_pos_err_mm=float(pos_mm[0]), initial_rot_err_deg=float(rot_deg[0]),
+                      mean_nees=mean_nees, coverage_95=coverage)
+
+
+CHI2_6_95 = 12.591587243743977  # the 95 % quantile of chi-square with 6 degrees of freedom
+
+
+def pose_nees(X_true: F64, X_est: F64, P: F64) -> F64:
+    """NEES ``delta^T P^-1 delta`` (k,) of pose pairs (k, 4, 4) with covariances (k, 6, 6),
+    ``delta`` the EKF's error (``X_true = retract(X_est, delta)``, :mod:`graspstate.common.frames`).
+    """
+    delta = np.array([fr.local_delta(Xe, Xt) for Xt, Xe in zip(X_true, X_est, strict=True)])
+    return np.einsum("ki,ki->k", delta, np.linalg.solve(P, delta[:, :, None])[:, :, 0])
 
 
 def find_key(keys: Sequence[str], suffix: str, path: Path | str = "") -> str:
@@ -199,9 +235,11 @@ def evaluate_recording(path: Path | str, modes: Sequence[Mode] = DEFAULT_MODES,
                        config: EkfConfig | None = None, *, end_ns: int | None = None,
                        duration_s: float | None = None, sink: EstimateSink | None = None,
                        truth_sink: Callable[[str, GroundTruth], None] | None = None,
-                       models: tuple[HandModel, ObjectModel] | None = None) -> RecordingResult:
+                       models: tuple[HandModel, ObjectModel] | None = None,
+                       X_PO_init: F64 | None = None) -> RecordingResult:
     """Run every mode over ``path`` and score it: up to ``end_ns``, or over the first
-    ``duration_s`` seconds of joint states, if given.
+    ``duration_s`` seconds of joint states, if given. ``X_PO_init`` (4, 4) replaces the
+    recording's initial estimate (its standard deviations stay), e.g. for a Monte Carlo draw.
 
     ``sink(mode, estimate)`` receives every estimate, ``truth_sink(key, gt)`` every ground truth,
     in time order (for ``--record``). ``models`` = (hand, obj) skips loading them. Raises
@@ -220,6 +258,8 @@ def evaluate_recording(path: Path | str, modes: Sequence[Mode] = DEFAULT_MODES,
     scene = reader.first(scene_key)
     if not isinstance(scene, SceneInit):
         raise RecordingError(f"{path}: `{scene_key}` holds no SceneInit")
+    if X_PO_init is not None:
+        scene = msgspec.structs.replace(scene, X_PO_init=Pose.from_matrix(X_PO_init))
     hand, obj = models if models is not None else load_models(scene)
     cfg = config or EkfConfig()
     # contacts in the estimates only when they are recorded (building them costs time)
@@ -248,7 +288,7 @@ def evaluate_recording(path: Path | str, modes: Sequence[Mode] = DEFAULT_MODES,
                 continue
             state = f.state
             assert state is not None  # an estimate comes only from a filter with a state
-            tracks[m].append(est.stamp_ns, state.X_PO)  # read-only, no copy
+            tracks[m].append(est.stamp_ns, state.X_PO, state.P[:6, :6].copy())  # pose: read-only
             if sink is not None:
                 sink(m, est)
     if first_js is None or last_js is None:

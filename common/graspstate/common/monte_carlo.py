@@ -1,0 +1,178 @@
+"""Monte Carlo evaluation: many initial estimates per recording, statistics per mode.
+
+A recording's :class:`~graspstate.common.messages.SceneInit` states the initial estimate and its
+standard deviations (what a vision system before the grasp would give). :func:`draw_initial_poses`
+draws ``N`` initial estimates from that distribution, in the EKF's error convention
+(``X = retract(X_PO_init, delta)``, ``delta ~ N(0, diag(sigma_pos^2 I3, sigma_rot^2 I3))``, see
+:mod:`graspstate.common.frames`); each draw runs through every mode
+(:func:`~graspstate.common.evaluation.evaluate_recording`), in worker processes. Draw ``k`` of a
+recording depends only on ``(seed, k)``, so results do not depend on the number of workers.
+
+:func:`summarize` reduces the runs of one mode (units: mm, deg):
+
+- median and 95th percentile of the terminal position and rotation errors, and their RMS over
+  runs and time (``rms_*``: the root of the mean of the per-run mean squares);
+- ``converged_share``: runs that end closer than they started, in position and in rotation;
+- ``diverged``: runs whose terminal error exceeds twice the initial error plus 20 mm, or 30 deg;
+- ``mean_nees``: the mean over runs of each run's time-averaged NEES of the 6-D pose error, with
+  ``nees_band`` the two-sided 95 % band of a mean of ``N`` chi-square(6) values
+  (``chi2(6N)/N`` quantiles): a consistent filter lands inside it 95 % of the time;
+- ``coverage_95``: the share of (run, ground-truth stamp) samples whose truth lies inside the
+  estimate's 95 % ellipsoid (consistent: 0.95).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.stats import chi2
+
+from graspstate.common import frames as fr
+from graspstate.common.estimation.config import EkfConfig
+from graspstate.common.estimation.estimator import Mode
+from graspstate.common.evaluation import ModeResult, RecordingResult, evaluate_recording
+from graspstate.common.messages import SceneInit
+from graspstate.common.recording import RecordingError, RecordingReader
+
+F64 = NDArray[np.float64]
+
+DIVERGED_FACTOR = 2.0
+DIVERGED_EXTRA_MM = 20.0
+DIVERGED_ROT_DEG = 30.0
+
+
+def draw_initial_poses(scene: SceneInit, n: int, seed: int) -> list[F64]:
+    """``n`` initial estimates (4, 4) around ``scene.X_PO_init`` with its stated deviations;
+    draw ``k`` uses the generator seeded by ``(seed, k)``."""
+    X0 = scene.X_PO_init.matrix()
+    sigma = np.array([scene.sigma_pos_m] * 3 + [scene.sigma_rot_rad] * 3)
+    out = []
+    for k in range(n):
+        rng = np.random.default_rng([seed, k])
+        out.append(fr.retract(X0, sigma * rng.standard_normal(6)))
+    return out
+
+
+def nees_band(runs: int, dof: int = 6, level: float = 0.95) -> tuple[float, float]:
+    """Two-sided ``level`` band of the mean of ``runs`` chi-square(``dof``) values."""
+    lo, hi = chi2.ppf([(1 - level) / 2, (1 + level) / 2], dof * runs)
+    return float(lo / runs), float(hi / runs)
+
+
+@dataclass(frozen=True, slots=True)
+class MonteCarloSummary:
+    """Statistics of one mode over the Monte Carlo runs of one recording (mm, deg)."""
+
+    mode: str
+    mc_runs: int
+    median_pos_err_mm: float
+    p95_pos_err_mm: float
+    median_rot_err_deg: float
+    p95_rot_err_deg: float
+    rms_pos_err_mm: float
+    rms_rot_err_deg: float
+    median_tilt_err_deg: float
+    converged_share: float
+    diverged: int
+    mean_nees: float
+    nees_band: tuple[float, float]
+    coverage_95: float
+
+    def to_json(self) -> dict[str, Any]:
+        def clean(v: Any) -> Any:
+            if isinstance(v, float):
+                return None if math.isnan(v) else round(v, 4)
+            if isinstance(v, tuple):
+                return [clean(x) for x in v]
+            return v
+        return {k: clean(v) for k, v in asdict(self).items()}
+
+
+def is_diverged(r: ModeResult) -> bool:
+    """Terminal error above twice the initial one plus 20 mm, or above 30 deg."""
+    return bool(r.terminal_pos_err_mm > DIVERGED_FACTOR * r.initial_pos_err_mm + DIVERGED_EXTRA_MM
+                or r.terminal_rot_err_deg > DIVERGED_ROT_DEG)
+
+
+def summarize(runs: Sequence[ModeResult]) -> MonteCarloSummary:
+    """The statistics of one mode's runs (see the module docstring). ``ValueError`` if empty."""
+    if not runs:
+        raise ValueError("no Monte Carlo runs to summarize")
+    pos = np.array([r.terminal_pos_err_mm for r in runs])
+    rot = np.array([r.terminal_rot_err_deg for r in runs])
+    converged = [r.terminal_pos_err_mm < r.initial_pos_err_mm
+                 and r.terminal_rot_err_deg < r.initial_rot_err_deg for r in runs]
+    nees = np.array([r.mean_nees for r in runs])
+    return MonteCarloSummary(
+        mode=runs[0].mode, mc_runs=len(runs),
+        median_pos_err_mm=float(np.median(pos)), p95_pos_err_mm=float(np.percentile(pos, 95)),
+        median_rot_err_deg=float(np.median(rot)), p95_rot_err_deg=float(np.percentile(rot, 95)),
+        rms_pos_err_mm=float(np.sqrt(np.mean([r.rms_pos_err_mm**2 for r in runs]))),
+        rms_rot_err_deg=float(np.sqrt(np.mean([r.rms_rot_err_deg**2 for r in runs]))),
+        median_tilt_err_deg=float(np.median([r.terminal_tilt_err_deg for r in runs])),
+        converged_share=float(np.mean(converged)),
+        diverged=sum(is_diverged(r) for r in runs),
+        mean_nees=float(np.mean(nees)), nees_band=nees_band(len(runs)),
+        coverage_95=float(np.mean([r.coverage_95 for r in runs])))
+
+
+@dataclass(frozen=True, slots=True)
+class MonteCarloResult:
+    """One recording's Monte Carlo: the summary per mode and every run (draw order)."""
+
+    recording: str
+    scenario: str
+    duration_s: float
+    summaries: tuple[MonteCarloSummary, ...]
+    runs: tuple[RecordingResult, ...]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"recording": self.recording, "scenario": self.scenario,
+                "results": [s.to_json() for s in self.summaries]}
+
+
+def _scene_of(path: Path) -> SceneInit:
+    with RecordingReader(path) as reader:
+        keys = [c.key for c in reader.channels() if c.key.endswith("scene/init")]
+        scene = reader.first(keys[0]) if len(keys) == 1 else None
+    if not isinstance(scene, SceneInit):
+        raise RecordingError(f"{path}: no single `.../scene/init` channel with a SceneInit")
+    return scene
+
+
+def _one_run(path: Path, modes: tuple[Mode, ...], config: EkfConfig | None,
+             duration_s: float | None, X_PO_init: F64) -> RecordingResult:
+    return evaluate_recording(path, modes, config, duration_s=duration_s, X_PO_init=X_PO_init)
+
+
+def monte_carlo(paths: Sequence[Path], modes: tuple[Mode, ...], n: int, *, seed: int = 0,
+                config: EkfConfig | None = None, duration_s: float | None = None,
+                jobs: int | None = None) -> list[MonteCarloResult]:
+    """``n`` draws per recording through every mode, on ``jobs`` processes (default: one per
+    core); one :class:`MonteCarloResult` per recording, in the order given."""
+    if n < 1:
+        raise ValueError(f"the number of Monte Carlo runs is {n}, expected >= 1")
+    draws = {Path(p): draw_initial_poses(_scene_of(Path(p)), n, seed) for p in paths}
+    tasks = [(p, X) for p, Xs in draws.items() for X in Xs]
+    workers = max(1, min(jobs or os.cpu_count() or 1, len(tasks)))
+    if workers == 1:
+        results = [_one_run(p, modes, config, duration_s, X) for p, X in tasks]
+    else:
+        with ProcessPoolExecutor(workers) as pool:
+            futures = [pool.submit(_one_run, p, modes, config, duration_s, X) for p, X in tasks]
+            results = [f.result() for f in futures]
+    out = []
+    for i, path in enumerate(draws):
+        runs = tuple(results[i * n:(i + 1) * n])
+        summaries = tuple(summarize([run.results[j] for run in runs]) for j in range(len(modes)))
+        out.append(MonteCarloResult(str(path), runs[0].scenario, runs[0].duration_s, summaries,
+                                    runs))
+    return out
