@@ -33,6 +33,7 @@ RESULT_KEYS = {"mode", "terminal_pos_err_mm", "terminal_rot_err_deg", "rms_pos_e
                "rms_rot_err_deg", "steps", "wall_s"}
 SYMMETRY_KEYS = {"terminal_tilt_err_deg", "rms_tilt_err_deg", "terminal_pos_err_axial_mm",
                  "terminal_pos_err_radial_mm"}
+CONSISTENCY_KEYS = {"initial_pos_err_mm", "initial_rot_err_deg", "mean_nees", "coverage_95"}
 
 
 def write_gripper_recording(folder: Path, duration_s: float = 1.5, rate_hz: float = 200.0,
@@ -133,7 +134,7 @@ def test_eval_cli_json_and_record(gripper_recording: Path, tmp_path: Path, capsy
     rec = doc["recordings"][0]
     assert set(rec) == {"recording", "scenario", "results"}
     assert [r["mode"] for r in rec["results"]] == ["rigid", "joints+torque"]
-    assert all(set(r) == RESULT_KEYS | SYMMETRY_KEYS for r in rec["results"])
+    assert all(set(r) == RESULT_KEYS | SYMMETRY_KEYS | CONSISTENCY_KEYS for r in rec["results"])
     counts = {c.key: c.count for c in RecordingReader(out).channels()}
     assert counts == {"graspstate/eval/rigid/estimate": 301,
                       "graspstate/eval/joints+torque/estimate": 301,
