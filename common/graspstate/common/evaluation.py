@@ -82,11 +82,17 @@ class ModeResult:
 
     def to_json(self) -> dict[str, Any]:
         """JSON-ready: floats rounded, NaN (nothing to score) as null."""
-        def clean(v: Any) -> Any:
-            if isinstance(v, float):
-                return None if math.isnan(v) else round(v, 4)
-            return v
-        return {k: clean(v) for k, v in asdict(self).items()}
+        return {k: json_value(v) for k, v in asdict(self).items()}
+
+
+def json_value(v: Any) -> Any:
+    """A score as JSON: floats rounded to 4 places, NaN (nothing to score) as null, tuples as
+    lists of the same."""
+    if isinstance(v, float):
+        return None if math.isnan(v) else round(v, 4)
+    if isinstance(v, tuple):
+        return [json_value(x) for x in v]
+    return v
 
 
 @dataclass(frozen=True, slots=True)

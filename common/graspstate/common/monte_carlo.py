@@ -23,7 +23,6 @@ recording depends only on ``(seed, k)``, so results do not depend on the number 
 
 from __future__ import annotations
 
-import math
 import os
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -38,7 +37,12 @@ from scipy.stats import chi2
 from graspstate.common import frames as fr
 from graspstate.common.estimation.config import EkfConfig
 from graspstate.common.estimation.estimator import Mode
-from graspstate.common.evaluation import ModeResult, RecordingResult, evaluate_recording
+from graspstate.common.evaluation import (
+    ModeResult,
+    RecordingResult,
+    evaluate_recording,
+    json_value,
+)
 from graspstate.common.messages import SceneInit
 from graspstate.common.recording import RecordingError, RecordingReader
 
@@ -87,13 +91,7 @@ class MonteCarloSummary:
     coverage_95: float
 
     def to_json(self) -> dict[str, Any]:
-        def clean(v: Any) -> Any:
-            if isinstance(v, float):
-                return None if math.isnan(v) else round(v, 4)
-            if isinstance(v, tuple):
-                return [clean(x) for x in v]
-            return v
-        return {k: clean(v) for k, v in asdict(self).items()}
+        return {k: json_value(v) for k, v in asdict(self).items()}
 
 
 def is_diverged(r: ModeResult) -> bool:
