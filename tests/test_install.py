@@ -26,6 +26,7 @@ import os
 import shutil
 import subprocess
 import sys
+import sysconfig
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,7 +35,6 @@ from typing import Any
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-DEV_VENV = REPO / ".venv"
 PIP_TIMEOUT_S = 600
 RUN_TIMEOUT_S = 300
 # Packages only the extras bring (sim, vision, plots, dev): none may be in the robot set.
@@ -256,10 +256,8 @@ def test_no_generic_top_level_names(robot_venv: RobotVenv) -> None:
 def test_robot_install_is_smaller_than_the_dev_venv(robot_venv: RobotVenv) -> None:
     mb = _tree_mb(robot_venv.site_packages)
     print(f"robot install: {mb:.0f} MB")
-    dev_sites = sorted(DEV_VENV.glob("lib/python*/site-packages"))
-    if not dev_sites:
-        pytest.skip(f"no dev venv at {DEV_VENV} to compare with")
-    dev_mb = sum(_tree_mb(p) for p in dev_sites)
+    # The suite itself runs in the full (dev) install: compare with its site-packages.
+    dev_mb = _tree_mb(Path(sysconfig.get_path("purelib")))
     print(f"dev venv: {dev_mb:.0f} MB")
     assert 0 < mb < dev_mb
 
