@@ -329,7 +329,7 @@ def ketchup_frames() -> list[tuple[np.ndarray, CameraInfo, GroundTruth]]:
         pytest.fail(f"{path} is missing: run `make recordings`")
     images, infos, truth = [], {}, []
     with RecordingReader(path) as reader:
-        for m in reader.messages(keys=["camera/image", "camera/info", "sim/ground_truth"]):
+        for m in reader.messages(keys=["camera/image", "camera/info", "ground_truth"]):
             if isinstance(m.message, Image):
                 images.append(m.message)
             elif isinstance(m.message, CameraInfo):

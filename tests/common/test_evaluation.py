@@ -60,7 +60,7 @@ def write_gripper_recording(folder: Path, duration_s: float = 1.5, rate_hz: floa
                     JointState(stamp_ns=stamp, seq=k, names=names, q_rad=q.tolist(),
                                tau_Nm=tau.tolist()))
             if k % 2 == 0:
-                w.write("graspstate/sim/ground_truth", GroundTruth(
+                w.write("truth/graspstate/ground_truth", GroundTruth(
                     stamp_ns=stamp, seq=k // 2,
                     X_PO=Pose.from_matrix(fr.pose(np.eye(3), [0, s, 0])),
                     q_true_rad=q_true.tolist(), bias_rad=[0.0, 0.0]))
@@ -138,7 +138,7 @@ def test_eval_cli_json_and_record(gripper_recording: Path, tmp_path: Path, capsy
     counts = {c.key: c.count for c in RecordingReader(out).channels()}
     assert counts == {"graspstate/eval/rigid/estimate": 301,
                       "graspstate/eval/joints+torque/estimate": 301,
-                      "graspstate/sim/ground_truth": 151}
+                      "truth/graspstate/ground_truth": 151}
     first = next(RecordingReader(out).messages(keys=["eval/joints+torque/estimate"]))
     assert isinstance(first.message, GraspEstimate)
     assert first.stamp_ns == 10**9 and first.message.contacts  # contacts recorded

@@ -9,6 +9,7 @@ from typing import Any, TypeVar
 import msgspec
 import numpy as np
 import pytest
+import zenoh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -115,14 +116,29 @@ def test_every_type_round_trips(kind: type[m.Message]) -> None:
 
 
 def test_every_type_has_a_key_and_keys_map_back() -> None:
-    assert set(m.KEYS.values()) == set(m.MESSAGE_TYPES)
+    assert set(m.KEYS.values()) | set(m.TRUTH_KEYS.values()) == set(m.MESSAGE_TYPES)
     for suffix, kind in m.KEYS.items():
         assert m.type_for_key(f"graspstate/{suffix}") is kind
         assert m.type_for_key(f"robot2/ns/{suffix}") is kind
         assert m.type_for_key(suffix) is kind
-    for bad in ("graspstate/xhand/joint_state", "graspstate/hand", "graspstate/health/fusion"):
+    for suffix, kind in m.TRUTH_KEYS.items():
+        assert m.type_for_key(m.truth_key("graspstate", suffix)) is kind
+        assert m.type_for_key(m.truth_key("robot2/ns", suffix)) is kind
+    for bad in ("graspstate/xhand/joint_state", "graspstate/hand", "graspstate/health/fusion",
+                "graspstate/ground_truth", "ground_truth", "truth/graspstate/estimate"):
         with pytest.raises(m.MessageError, match="no message type"):
             m.type_for_key(bad)
+
+
+def test_truth_keys_are_outside_the_namespace() -> None:
+    # No wildcard subscription over the namespace (`NS/**`) can match a truth key.
+    for suffix in m.TRUTH_KEYS:
+        key = m.truth_key("graspstate", suffix)
+        assert m.is_truth_key(key) and not key.startswith("graspstate/")
+        assert zenoh.KeyExpr("graspstate/**").intersects(zenoh.KeyExpr(key)) is False
+    assert not m.is_truth_key("graspstate/hand/joint_state")
+    with pytest.raises(ValueError, match="no truth key"):
+        m.truth_key("graspstate", "estimate")
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])

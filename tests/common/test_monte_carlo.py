@@ -19,11 +19,12 @@ import pytest
 
 from graspstate.common import frames as fr
 from graspstate.common.estimation.estimator import Mode
-from graspstate.common.evaluation import CHI2_6_95, ModeResult
+from graspstate.common.evaluation import CHI2_6_95, ErrorSeries, ModeResult
 from graspstate.common.grasp_synthesis import scene_init
 from graspstate.common.messages import GroundTruth, JointState, Pose, SceneInit
 from graspstate.common.monte_carlo import (
     draw_initial_poses,
+    error_bands,
     is_diverged,
     monte_carlo,
     nees_band,
@@ -51,7 +52,7 @@ def write_static_recording(folder: Path, duration_s: float = 0.5, rate_hz: float
             w.write("graspstate/hand/joint_state",
                     JointState(stamp_ns=stamp, seq=k, names=names,
                                q_rad=[BOX_HALF_M, BOX_HALF_M], tau_Nm=[-5.0, -5.0]))
-            w.write("graspstate/sim/ground_truth",
+            w.write("truth/graspstate/ground_truth",
                     GroundTruth(stamp_ns=stamp, seq=k, X_PO=Pose.from_matrix(X_true),
                                 q_true_rad=[BOX_HALF_M, BOX_HALF_M], bias_rad=[0.0, 0.0]))
     return path
@@ -129,6 +130,14 @@ def test_worker_count_does_not_change_the_results(static_recording: Path) -> Non
              for run in one.runs]
     assert strip == [[{k: v for k, v in r.to_json().items() if k != "wall_s"}
                       for r in run.results] for run in two.runs]
+    for run_one, run_two in zip(one.runs, two.runs, strict=True):  # the errors over time too
+        for a, b in zip(run_one.results, run_two.results, strict=True):
+            assert len(a.series) == 51
+            for name in ("t_s", "pos_err_mm", "rot_err_deg"):
+                np.testing.assert_array_equal(getattr(a.series, name), getattr(b.series, name))
+    for b1, b2 in zip(one.bands(), two.bands(), strict=True):
+        np.testing.assert_array_equal(b1.pos_median_mm, b2.pos_median_mm)
+        np.testing.assert_array_equal(b1.rot_p95_deg, b2.rot_p95_deg)
 
 
 def _result(pos0: float, pos1: float, rot0: float, rot1: float) -> ModeResult:
@@ -164,3 +173,81 @@ def test_eval_cli_monte_carlo_json(static_recording: Path) -> None:
     bad = subprocess.run([sys.executable, "-m", "graspstate.cli", "eval", str(static_recording),
                           "--monte-carlo", "0"], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "--monte-carlo 0" in bad.stderr
+
+
+def _series_result(t_s: np.ndarray, pos: np.ndarray, rot: np.ndarray,
+                   mode: str = "joints") -> ModeResult:
+    series = ErrorSeries(t_s.astype(np.float32), pos.astype(np.float32), rot.astype(np.float32))
+    return ModeResult(mode, float(pos[-1]), float(rot[-1]), 0.0, 0.0, len(t_s), 0.0,
+                      series=series)
+
+
+def test_error_bands_of_hand_made_series_have_the_known_quantiles() -> None:
+    """21 runs, run i erring i (1 + t) mm and 2 i deg: with numpy's linear quantiles the 5 %,
+    50 % and 95 % of i = 0..20 are exactly 1, 10 and 19; the run order must not matter."""
+    t = np.arange(0.0, 1.0, 0.01)
+    order = np.random.default_rng(4).permutation(21)
+    runs = [_series_result(t, i * (1 + t), np.full_like(t, 2.0 * i)) for i in order]
+    b = error_bands(runs)
+    assert b.mode == "joints" and b.runs == 21 and len(b.t_s) == 100
+    np.testing.assert_allclose(b.t_s, t, rtol=1e-6)
+    np.testing.assert_allclose(b.pos_p05_mm, 1 + t, rtol=1e-6)
+    np.testing.assert_allclose(b.pos_median_mm, 10 * (1 + t), rtol=1e-6)
+    np.testing.assert_allclose(b.pos_p95_mm, 19 * (1 + t), rtol=1e-6)
+    np.testing.assert_allclose(b.rot_p05_deg, 2.0)
+    np.testing.assert_allclose(b.rot_median_deg, 20.0)
+    np.testing.assert_allclose(b.rot_p95_deg, 38.0)
+    assert np.all(b.count == 21)
+    # between the samples the linear interpolation: 4 runs 0, 1, 2, 10: median 1.5, p95 8.8
+    four = error_bands([_series_result(t, np.full_like(t, v), np.full_like(t, v))
+                        for v in (10.0, 0.0, 2.0, 1.0)])
+    np.testing.assert_allclose(four.pos_median_mm, 1.5)
+    np.testing.assert_allclose(four.rot_p95_deg, 8.8, rtol=1e-6)
+    np.testing.assert_allclose(four.pos_p05_mm, 0.15, rtol=1e-6)
+
+
+def test_error_bands_of_runs_on_different_stamps() -> None:
+    """A run scored from a later stamp on counts only where it has samples."""
+    t = np.arange(5) * 0.01
+    runs = [_series_result(t, np.full(5, 1.0), np.full(5, 1.0)),
+            _series_result(t, np.full(5, 3.0), np.full(5, 3.0)),
+            _series_result(t[2:], np.full(3, 8.0), np.full(3, 8.0))]
+    b = error_bands(runs)
+    np.testing.assert_array_equal(b.count, [2, 2, 3, 3, 3])
+    np.testing.assert_allclose(b.pos_median_mm, [2.0, 2.0, 3.0, 3.0, 3.0])
+    np.testing.assert_allclose(b.rot_p95_deg[:2], 1.0 + 0.95 * 2.0)
+    with pytest.raises(ValueError, match="no Monte Carlo runs"):
+        error_bands([])
+    with pytest.raises(ValueError, match="one mode"):
+        error_bands([runs[0], _series_result(t, t, t, mode="rigid")])
+    with pytest.raises(ValueError, match="no run has errors over time"):
+        error_bands([ModeResult("rigid", 0.0, 0.0, 0.0, 0.0, 0, 0.0)])
+
+
+def test_bands_of_a_filter_that_never_updates_are_quantiles_of_the_drawn_errors(
+        static_recording: Path) -> None:
+    """``rigid`` on the static box: every run's error is its drawn error at every stamp, so the
+    bands are flat at numpy's quantiles of the drawn errors, on the 100 Hz ground-truth grid."""
+    n = 9
+    [res] = monte_carlo([static_recording], (Mode.RIGID,), n, seed=8, jobs=1)
+    scene = _scene(static_recording)
+    X0 = scene.X_PO_init.matrix()
+    d = np.array([fr.local_delta(X0, X) for X in draw_initial_poses(scene, n, seed=8)])
+    pos_mm = np.linalg.norm(d[:, :3], axis=1) * 1e3
+    rot_deg = np.degrees(np.linalg.norm(d[:, 3:], axis=1))
+    [b] = res.bands()
+    assert b.runs == n and len(b.t_s) == 51
+    np.testing.assert_allclose(b.t_s, np.arange(51) * 0.01, atol=1e-6)  # s since the start
+    for got, want in ((b.pos_p05_mm, np.quantile(pos_mm, 0.05)),
+                      (b.pos_median_mm, np.median(pos_mm)),
+                      (b.pos_p95_mm, np.quantile(pos_mm, 0.95)),
+                      (b.rot_p05_deg, np.quantile(rot_deg, 0.05)),
+                      (b.rot_median_deg, np.median(rot_deg)),
+                      (b.rot_p95_deg, np.quantile(rot_deg, 0.95))):
+        np.testing.assert_allclose(got, want, rtol=1e-5)
+    # and, run by run, a direct numpy quantile of the series gives the same bands
+    stack = np.stack([run.results[0].series.pos_err_mm for run in res.runs])
+    np.testing.assert_allclose(b.pos_p95_mm, np.quantile(stack, 0.95, axis=0), rtol=1e-6)
+    # the series stay out of the JSON
+    assert "series" not in res.runs[0].results[0].to_json()
+    assert len(json.dumps(res.runs[0].results[0].to_json())) < 1000

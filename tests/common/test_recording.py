@@ -36,7 +36,7 @@ from graspstate.common.recording import (
 from graspstate.common.schemas import schema_json
 
 JS, EST, GT, SCENE = ("graspstate/hand/joint_state", "graspstate/fusion/estimate",
-                      "graspstate/sim/ground_truth", "graspstate/scene/init")
+                      "truth/graspstate/ground_truth", "graspstate/scene/init")
 MS = 1_000_000
 
 
@@ -180,7 +180,7 @@ def test_key_and_time_filters(tmp_path: Path) -> None:
     path = write(tmp_path / "r.mcap", items, chunk_size=2048)
     expect = time_order(items)
     assert read_all(path, keys=[JS]) == [kv for kv in expect if kv[0] == JS]
-    assert read_all(path, keys=["hand/joint_state", "/sim/ground_truth"]) == [
+    assert read_all(path, keys=["hand/joint_state", "/ground_truth"]) == [
         kv for kv in expect if kv[0] in (JS, GT)]
     assert read_all(path, keys=["joint_state"]) == [kv for kv in expect if kv[0] == JS]
     assert read_all(path, keys=["nothing/here"]) == []

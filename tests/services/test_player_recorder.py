@@ -41,7 +41,7 @@ def make_recording(path: Path, duration_s: float = 1.0) -> list[tuple[str, int, 
             w.write(f"{NS}/hand/joint_state", m.JointState(
                 stamp_ns=stamp, seq=i, names=NAMES, q_rad=q, tau_Nm=[0.1] * 16))
             if i % 2 == 0:
-                w.write(f"{NS}/sim/ground_truth", m.GroundTruth(
+                w.write(f"truth/{NS}/ground_truth", m.GroundTruth(
                     stamp_ns=stamp, seq=i // 2, X_PO=POSE, q_true_rad=q, bias_rad=[0.0] * 16))
             if i % 20 == 0:
                 w.write(f"{NS}/camera/info", m.CameraInfo(
@@ -84,11 +84,11 @@ def processed(session: zenoh.Session) -> int:
 
 # ------------------------------------------------------------------------------ pure cores
 def play_all(tmp_path: Path, port: int, session: zenoh.Session, recorder: GraspstateProcess,
-             count: int) -> None:
+             count: int, extra: tuple[str, ...] = ("--with-ground-truth",)) -> None:
     """Play ``tmp_path/in.mcap`` as fast as possible into the running recorder on ``port`` and
     wait until the recorder has handled all ``count`` messages."""
     with GraspstateProcess(["service", "player", str(tmp_path / "in.mcap"), "--speed", "0",
-                            "--connect", endpoint(port), "--wait-for", "recorder"],
+                            "--connect", endpoint(port), "--wait-for", "recorder", *extra],
                            tmp_path) as player:
         assert player.wait(60.0) == 0, player.logs()
     wait_until(lambda: processed(session) == count, 30.0, "recorder caught up", recorder)
@@ -115,10 +115,16 @@ def test_replay_keys_move_known_keys_to_the_namespace() -> None:
     assert replay_key("graspstate/hand/joint_state", "lab") == "lab/hand/joint_state"
     assert replay_key("hand/joint_state", "graspstate") == "graspstate/hand/joint_state"
     assert replay_key("graspstate/debug/note", "lab") == "graspstate/debug/note"
-    avail = ["graspstate/camera/info", "graspstate/hand/joint_state", "graspstate/sim/ground_truth"]
-    assert select_keys(avail, None, NS) == avail
-    assert select_keys(avail, ["sim/ground_truth", "graspstate/camera/info"], NS) == [
-        "graspstate/camera/info", "graspstate/sim/ground_truth"]
+    assert replay_key("truth/graspstate/ground_truth", "lab") == "truth/lab/ground_truth"
+    truth = "truth/graspstate/ground_truth"
+    avail = ["graspstate/camera/info", "graspstate/hand/joint_state", truth]
+    # Truth is played only when asked for, and never under the namespace.
+    assert select_keys(avail, None, NS) == avail[:2]
+    assert select_keys(avail, None, NS, with_ground_truth=True) == avail
+    assert select_keys(avail, ["ground_truth", "graspstate/camera/info"], NS,
+                       with_ground_truth=True) == ["graspstate/camera/info", truth]
+    with pytest.raises(ValueError, match="--with-ground-truth"):
+        select_keys(avail, ["ground_truth"], NS)
     with pytest.raises(ValueError, match="camera/image"):
         select_keys(avail, ["camera/image"], NS)
 
@@ -240,7 +246,8 @@ def test_player_to_recorder_keeps_every_message(tmp_path: Path) -> None:
     assert len(original) == 325 and len({k for k, _, _ in original}) == 5
     port = free_port()
     out = tmp_path / "out.mcap"
-    with GraspstateProcess(["service", "recorder", str(out), "--listen", endpoint(port)],
+    with GraspstateProcess(["service", "recorder", str(out), "--listen", endpoint(port),
+                            "--with-ground-truth"],
                            tmp_path) as recorder, session_on(connect=[endpoint(port)]) as session:
         wait_for_service(session, "recorder", recorder)
         play_all(tmp_path, port, session, recorder, len(original))
@@ -381,3 +388,22 @@ def test_recorder_keys_limit_what_is_recorded(tmp_path: Path) -> None:
                    recorder)
         assert recorder.stop() == 0, recorder.logs()
     assert per_key(triples(RecordingReader(out).messages(decode=False))) == per_key(wanted)
+
+
+def test_ground_truth_stays_off_the_namespace(tmp_path: Path) -> None:
+    # The player publishes truth only when asked, and then on truth/NS/..., which a recorder (or
+    # an estimator) subscribed to NS/** never receives.
+    original = make_recording(tmp_path / "in.mcap", duration_s=0.2)
+    estimator_side = [t for t in original if not t[0].startswith("truth/")]
+    assert len(estimator_side) < len(original)
+    for flag in ((), ("--with-ground-truth",)):
+        port = free_port()
+        out = tmp_path / f"out{len(flag)}.mcap"
+        with GraspstateProcess(["service", "recorder", str(out), "--listen", endpoint(port)],
+                               tmp_path) as recorder, \
+                session_on(connect=[endpoint(port)]) as session:
+            wait_for_service(session, "recorder", recorder)
+            play_all(tmp_path, port, session, recorder, len(estimator_side), extra=flag)
+            assert recorder.stop() == 0, recorder.logs()
+        assert per_key(triples(RecordingReader(out).messages(decode=False))) == per_key(
+            estimator_side)

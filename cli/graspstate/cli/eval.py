@@ -14,6 +14,11 @@ stated initial covariance, every mode on each, statistics per mode instead of on
 :mod:`graspstate.common.monte_carlo`); ``--json`` results then carry ``mc_runs``,
 ``median_pos_err_mm``, ``p95_pos_err_mm``, ``median_rot_err_deg``, ``p95_rot_err_deg``,
 ``rms_*``, ``converged_share``, ``diverged``, ``mean_nees``, ``nees_band``, ``coverage_95``.
+``--plots DIR`` (needs matplotlib, the ``plots`` extra) writes error-over-time figures
+(:mod:`graspstate.cli.plots`): with ``--monte-carlo``, ``DIR/<recording stem>_mc.png`` with the
+median and the 5-95 % band over the runs per mode; without, ``DIR/<recording stem>_errors.png``
+with one line per mode; ``--json`` then also lists them (``"plots"``). The errors over time are
+not in the JSON.
 ``--record OUT.mcap`` writes every mode's estimates (key ``graspstate/eval/<mode>/estimate``) and
 the ground truth; with several recordings, one file each: ``OUT-<recording stem>.mcap``.
 Exit status: 0, or 2 for a recording that cannot be read or bad arguments (one line on stderr).
@@ -29,6 +34,7 @@ from pathlib import Path
 
 import yaml
 
+from graspstate.cli import MissingExtraError
 from graspstate.common.estimation.config import EkfConfig
 from graspstate.common.estimation.estimator import Mode
 from graspstate.common.evaluation import (
@@ -63,6 +69,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="seed of the Monte Carlo draws (default: %(default)s)")
     parser.add_argument("--jobs", type=int, default=None, metavar="J",
                         help="worker processes for the Monte Carlo (default: one per core)")
+    parser.add_argument("--plots", type=Path, default=None, metavar="DIR",
+                        help="write error-over-time PNGs to DIR (Monte Carlo: median and 5-95 %% "
+                             "band per mode; needs matplotlib)")
 
 
 def parse_modes(text: str) -> tuple[Mode, ...]:
@@ -160,14 +169,27 @@ def _run_monte_carlo(args: argparse.Namespace, modes: tuple[Mode, ...],
         print(f"graspstate eval: {exc}".replace("\n", " "), file=sys.stderr)
         return 2
     wall = time.perf_counter() - t0
+    plots = _write_plots(args.plots, results) if args.plots is not None else []
     if args.json:
-        print(json.dumps({"recordings": [r.to_json() for r in results], "mc_seed": args.mc_seed,
-                          "wall_s": round(wall, 2)}))
+        report = {"recordings": [r.to_json() for r in results], "mc_seed": args.mc_seed,
+                  "wall_s": round(wall, 2)}
+        print(json.dumps(report | ({"plots": plots} if args.plots is not None else {})))
     else:
         print("\n\n".join(format_mc_table(r) for r in results))
         print(f"\nMonte Carlo: {len(results)} recordings x {args.monte_carlo} runs in "
               f"{wall:.1f} s")
+        for plot in plots:
+            print(f"plot: {plot}")
     return 0
+
+
+def _write_plots(folder: Path, results: list[MonteCarloResult] | list[RecordingResult],
+                 ) -> list[str]:
+    """One PNG per recording in ``folder`` (see :mod:`graspstate.cli.plots`); their paths."""
+    from graspstate.cli import plots
+
+    return [str(plots.save_mc_plot(r, folder) if isinstance(r, MonteCarloResult)
+                else plots.save_run_plot(r, folder)) for r in results]
 
 
 def run(args: argparse.Namespace) -> int:
@@ -178,8 +200,17 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--monte-carlo {args.monte_carlo}: expected N >= 1")
         if args.jobs is not None and args.jobs < 1:
             raise ValueError(f"--jobs {args.jobs}: expected J >= 1")
+        if args.plots is not None:
+            from graspstate.cli.plots import require_matplotlib
+
+            require_matplotlib()  # before the runs, not after them
+            if args.plots.exists() and not args.plots.is_dir():
+                raise ValueError(f"--plots {args.plots}: not a directory")
     except ValueError as exc:
         print(f"graspstate eval: {exc}", file=sys.stderr)
+        return 2
+    except MissingExtraError as exc:
+        print(exc, file=sys.stderr)
         return 2
     if args.monte_carlo is not None:
         return _run_monte_carlo(args, modes, config)
@@ -193,8 +224,12 @@ def run(args: argparse.Namespace) -> int:
             text = str(exc) if str(path) in str(exc) else f"{path}: {exc}"
             print(f"graspstate eval: {text}".replace("\n", " "), file=sys.stderr)
             return 2
+    plots = _write_plots(args.plots, results) if args.plots is not None else []
     if args.json:
-        print(json.dumps({"recordings": [r.to_json() for r in results]}))
+        report = {"recordings": [r.to_json() for r in results]}
+        print(json.dumps(report | ({"plots": plots} if args.plots is not None else {})))
     else:
         print("\n\n".join(format_table(r) for r in results))
+        for plot in plots:
+            print(f"plot: {plot}")
     return 0

@@ -1,8 +1,14 @@
 """``graspstate sim SCENARIO --out R.mcap``: simulate one of the paper's experiments.
 
 Writes what a hand driver and a camera would publish (joint states with bias and noise, torques,
-JPEG images with camera info, the scene's initial estimate) plus the simulator's ground truth, to
-an MCAP recording. A progress bar goes to stderr.
+JPEG images with camera info, the scene's initial estimate) plus the simulator's ground truth
+(on ``truth/<ns>/...``), to an MCAP recording. A progress bar goes to stderr.
+
+``--variant K`` changes what happens (placement, closing speed, posture, in-hand motion; K = 0 is
+the shipped run), ``--seed`` the sensor noise, biases and realism draws, ``--realism`` how far the
+world and sensors are from the estimator's models (default ``paper``). After the run the
+experiment's checks judge it; a run that is not a valid experiment (object dropped, motion
+missing) is reported and exits 1 (the recording is kept, for a look).
 """
 
 from __future__ import annotations
@@ -46,7 +52,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="MCAP file to write")
     parser.add_argument("--duration", type=_positive, default=None,
                         help="simulated seconds (default: the scenario's, 20 s)")
-    parser.add_argument("--seed", type=int, default=0, help="noise and bias seed (default 0)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="sensor noise, bias and realism seed (default 0)")
+    parser.add_argument("--variant", type=int, default=0, metavar="K",
+                        help="true-motion variant: 0 = the experiment as written (default), "
+                             "K > 0 draws placement, closing speed, posture and in-hand motion")
+    parser.add_argument("--realism", default="paper", metavar="LEVEL",
+                        help="model mismatch and sensor realism: none, paper (default), harsh, "
+                             "or LEVEL:KNOB for one knob of a level (e.g. paper:elastic_joints)")
     parser.add_argument("--joint-rate", type=_positive, default=200.0,
                         help="joint state rate in Hz, a divisor of 1000 (default 200)")
     parser.add_argument("--camera-rate", type=_positive, default=10.0,
@@ -71,13 +84,14 @@ def _progress(done_s: float, total_s: float) -> None:
 def run(args: argparse.Namespace) -> int:
     # Imported here: MuJoCo and the models load only when a simulation actually runs.
     from graspstate.services.sim import scenarios
-    from graspstate.services.sim.core import SimConfig
+    from graspstate.services.sim.core import SimConfig, Simulation
     from graspstate.services.sim.driver import DriverConfig
-    from graspstate.services.sim.runner import run_to_recording
+    from graspstate.services.sim.experiment_checks import check_experiment
+    from graspstate.services.sim.runner import TruthCollector, run_to_recording
 
-    duration = args.duration or scenarios.get(args.scenario).duration_s
     try:
-        config = SimConfig(duration_s=duration, seed=args.seed, camera=not args.no_camera,
+        config = SimConfig(duration_s=args.duration, seed=args.seed, variant=args.variant,
+                           realism=args.realism, camera=not args.no_camera,
                            init_offset=args.init_offset,
                            driver=DriverConfig(joint_rate_hz=args.joint_rate,
                                                camera_rate_hz=args.camera_rate))
@@ -88,8 +102,22 @@ def run(args: argparse.Namespace) -> int:
     if not args.out.parent.is_dir():
         print(f"graspstate sim: error: folder {args.out.parent} does not exist", file=sys.stderr)
         return 2
-    stats = run_to_recording(args.scenario, args.out, config, progress=_progress)
+    sim = Simulation(scenarios.get(args.scenario), config)
+    truth = TruthCollector()
+    stats = run_to_recording(args.scenario, args.out, config, progress=_progress,
+                             observer=truth, simulation=sim)
     print(f"{args.out}: {stats.messages} messages, {stats.sim_s:.1f} s simulated in "
           f"{stats.wall_s:.1f} s ({stats.real_time_factor:.2f}x real time), "
           f"{stats.bytes / 1e6:.2f} MB")
+    if args.duration is not None and args.duration < sim.scenario.duration_s:
+        print("(shorter than the experiment: its checks are skipped)")
+        return 0
+    problems = check_experiment(sim.scenario, truth.samples, truth.start_ns)
+    label = f"{args.scenario} variant {args.variant} seed {args.seed}"
+    if problems:
+        print(f"graspstate sim: {label} is not a valid experiment:", file=sys.stderr)
+        for p in problems:
+            print(f"  - {p}", file=sys.stderr)
+        return 1
+    print(f"{label}: a valid experiment (object held, the experiment's motion present)")
     return 0

@@ -10,7 +10,9 @@ Scores (:class:`ModeResult`): at each ground-truth stamp the estimate nearest in
 come at the joint rate, so at most half a joint period away) is compared with the true pose:
 position error (mm) and rotation angle error (deg), at the last ground truth ("terminal", the
 paper's Table I) and as RMS over all ground-truth samples. ``wall_s`` is the time spent in
-``GraspEKF.step`` only (decoding not included); ``steps`` the estimates produced.
+``GraspEKF.step`` only (decoding not included); ``steps`` the estimates produced. ``series``
+(:class:`ErrorSeries`) keeps the position and rotation errors at every scored stamp, for error
+plots and Monte Carlo bands; it is not part of the JSON.
 
 Symmetry-aware scores: every shipped object's frame puts z_O along its long axis (see each
 ``object.json``), which for the bottles and the pen is also their (near) rotational symmetry
@@ -30,7 +32,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -58,6 +60,23 @@ def estimate_key(mode: Mode, namespace: str = "graspstate") -> str:
     return f"{namespace}/eval/{mode.value}/estimate"
 
 
+@dataclass(frozen=True, slots=True, eq=False)
+class ErrorSeries:
+    """One mode's errors over time at the scored ground-truth stamps (compact, for plots and
+    Monte Carlo bands), float32 (k,) each: ``t_s`` seconds since the recording's start (its first
+    joint state), ``pos_err_mm``, ``rot_err_deg``."""
+
+    t_s: NDArray[np.float32]
+    pos_err_mm: NDArray[np.float32]
+    rot_err_deg: NDArray[np.float32]
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+
+EMPTY_SERIES = ErrorSeries(*(np.zeros(0, np.float32) for _ in range(3)))
+
+
 @dataclass(frozen=True, slots=True)
 class ModeResult:
     """Scores of one mode on one recording (mm, deg, counts, seconds)."""
@@ -79,10 +98,13 @@ class ModeResult:
     # EKF's convention (X_true = retract(X_est, delta)), over the scored ground-truth stamps.
     mean_nees: float = math.nan
     coverage_95: float = math.nan  # share of stamps with NEES <= chi2_6(0.95): truth in 95 % set
+    # errors over time (not compared, not in the JSON: 2000 samples for 20 s of ground truth)
+    series: ErrorSeries = field(default=EMPTY_SERIES, compare=False, repr=False)
 
     def to_json(self) -> dict[str, Any]:
-        """JSON-ready: floats rounded, NaN (nothing to score) as null."""
-        return {k: json_value(v) for k, v in asdict(self).items()}
+        """JSON-ready: floats rounded, NaN (nothing to score) as null; without ``series``."""
+        return {f.name: json_value(getattr(self, f.name)) for f in fields(self)
+                if f.name != "series"}
 
 
 def json_value(v: Any) -> Any:
@@ -166,8 +188,10 @@ def axis_errors(X_true: F64, X_est: F64) -> tuple[F64, F64, F64]:
     return tilt, np.abs(along), across
 
 
-def score(mode: str, estimates: Track, truth: Track, steps: int, wall_s: float) -> ModeResult:
-    """Errors of ``estimates`` at the ground-truth stamps from the first estimate on."""
+def score(mode: str, estimates: Track, truth: Track, steps: int, wall_s: float,
+          start_ns: int | None = None) -> ModeResult:
+    """Errors of ``estimates`` at the ground-truth stamps from the first estimate on; the
+    series' times count from ``start_ns`` (default: the first ground truth)."""
     nan = math.nan
     if len(estimates) == 0 or len(truth) == 0:
         return ModeResult(mode, nan, nan, nan, nan, steps, wall_s)
@@ -186,6 +210,9 @@ def score(mode: str, estimates: Track, truth: Track, steps: int, wall_s: float) 
     if covs is not None:
         nees = pose_nees(X_true, X_est, covs[nearest_indices(t_e, t_g[keep])])
         mean_nees, coverage = float(np.mean(nees)), float(np.mean(nees <= CHI2_6_95))
+    t0 = int(t_g[0]) if start_ns is None else start_ns
+    series = ErrorSeries(((t_g[keep] - t0) * 1e-9).astype(np.float32),
+                         pos_mm.astype(np.float32), rot_deg.astype(np.float32))
     return ModeResult(mode, float(pos_mm[-1]), float(rot_deg[-1]),
                       float(np.sqrt(np.mean(pos_mm**2))), float(np.sqrt(np.mean(rot_deg**2))),
                       steps, wall_s, terminal_tilt_err_deg=float(tilt_deg[-1]),
@@ -193,7 +220,7 @@ def score(mode: str, estimates: Track, truth: Track, steps: int, wall_s: float) 
                       terminal_pos_err_axial_mm=float(axial[-1] * 1e3),
                       terminal_pos_err_radial_mm=float(radial[-1] * 1e3),
                       initial_pos_err_mm=float(pos_mm[0]), initial_rot_err_deg=float(rot_deg[0]),
-                      mean_nees=mean_nees, coverage_95=coverage)
+                      mean_nees=mean_nees, coverage_95=coverage, series=series)
 
 
 CHI2_6_95 = 12.591587243743977  # the 95 % quantile of chi-square with 6 degrees of freedom
@@ -257,7 +284,7 @@ def evaluate_recording(path: Path | str, modes: Sequence[Mode] = DEFAULT_MODES,
     keys = list(channels)
     scene_key = find_key(keys, "scene/init", path)
     js_key = find_key(keys, "hand/joint_state", path)
-    gt_key = find_key(keys, "sim/ground_truth", path)
+    gt_key = find_key(keys, "ground_truth", path)  # truth/<ns>/ground_truth
     if duration_s is not None:
         cut = channels[js_key].first_ns + round(duration_s * 1e9)
         end_ns = cut if end_ns is None else min(end_ns, cut)
@@ -299,8 +326,8 @@ def evaluate_recording(path: Path | str, modes: Sequence[Mode] = DEFAULT_MODES,
                 sink(m, est)
     if first_js is None or last_js is None:
         raise RecordingError(f"{path}: no joint states on `{js_key}`")
-    results = tuple(score(m.value, tracks[m], truth, filters[m].stats.accepted, wall[m])
-                    for m in modes)
+    results = tuple(score(m.value, tracks[m], truth, filters[m].stats.accepted, wall[m],
+                          start_ns=first_js) for m in modes)
     for m in modes:
         log.debug("%s %s: %s", path.name, m.value, filters[m].stats)
     return RecordingResult(str(path), scene.scenario, (last_js - first_js) * 1e-9, results)

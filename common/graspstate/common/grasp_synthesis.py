@@ -30,7 +30,7 @@ from graspstate.common.estimation.contacts import (
     broad_phase,
     contacts_from_gjk,
 )
-from graspstate.common.messages import GroundTruth, JointState, Pose, SceneInit
+from graspstate.common.messages import GroundTruth, JointState, Pose, SceneInit, truth_key
 from graspstate.common.models.hand import HandModel
 from graspstate.common.models.objects import ObjectModel
 from graspstate.common.recording import RecordingWriter
@@ -191,7 +191,7 @@ def write_synthetic_recording(path: Path, hand: HandModel, obj: ObjectModel, fx:
         for k, js in enumerate(stream):
             w.write("graspstate/hand/joint_state", js)
             if k % every == 0:
-                w.write("graspstate/sim/ground_truth", GroundTruth(
+                w.write(truth_key("graspstate", "ground_truth"), GroundTruth(
                     stamp_ns=js.stamp_ns, X_PO=Pose.from_matrix(fx.X_PO),
                     q_true_rad=[float(v) for v in fx.q_rad], bias_rad=zeros))
     return path

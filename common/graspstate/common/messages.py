@@ -311,6 +311,73 @@ class GroundTruth(Message, tag="GroundTruth"):
         _finite("bias_rad", self.bias_rad)
 
 
+class RunTruth(Message, tag="RunTruth"):
+    """Simulator truth about one run, once at its start (evaluation only): what differs between
+    the simulated world and what the estimator is told (see ``graspstate.services.sim.realism``).
+
+    Variant (the true motion): the object's start moved by ``placement_dxy_m`` (2, m, in the
+    world's table plane) and turned by ``placement_yaw_rad`` about the vertical; the closing
+    phase played ``closing_speed_factor`` times as fast; the in-hand motion scaled by
+    ``motion_amplitude_factor`` and played over ``motion_timing_factor`` times its time; joint
+    targets offset by ``posture_offset_rad`` (per joint, JointState order).
+
+    Realism (``realism`` names the level): the simulated object is the model's points ``x``
+    mapped to ``diag(object_scale) x + d(x)``, ``d`` a smooth field of RMS ``object_shape_rms_m``
+    over the model's vertices (``object_shape_field``: 3 wave vectors (1/m, rows) then 3 phases
+    (rad) and the amplitude (m)); each hand link origin moved by ``link_length_error_m`` (per
+    joint, m, along the joint's offset from its parent); the joints are elastic with stiffness
+    ``joint_stiffness_Nm_per_rad`` (0: rigid), so the encoder reads ``q + tau / k``; encoders
+    quantised to ``encoder_step_rad`` (0: none); torque sensors off by ``torque_offset_Nm`` (per
+    joint) plus white noise ``torque_noise_Nm``; the camera pose in CameraInfo is the true one
+    times ``camera_pose_error`` (``X_PC_reported = X_PC_true X_err``); images with exposure gain
+    ``1 + a sin(2 pi t / T + phi)`` (``exposure_gain_wave``: a, T (s), phi (rad)), pixel noise
+    ``pixel_noise`` (grey levels) and JPEG quality ``jpeg_quality``; ``appearance_json`` lists
+    what the scene carries that the models do not (object print, table texture, distractor).
+    """
+
+    scenario: str
+    variant: int
+    seed: int
+    realism: str
+    placement_dxy_m: list[float]
+    placement_yaw_rad: float
+    closing_speed_factor: float
+    motion_amplitude_factor: float
+    motion_timing_factor: float
+    posture_offset_rad: list[float]
+    object_scale: list[float]
+    object_shape_field: list[float]
+    object_shape_rms_m: float
+    link_length_error_m: list[float]
+    joint_stiffness_Nm_per_rad: float
+    encoder_step_rad: float
+    torque_offset_Nm: list[float]
+    torque_noise_Nm: float
+    camera_pose_error: Pose
+    exposure_gain_wave: list[float]
+    pixel_noise: float
+    jpeg_quality: int
+    appearance_json: str = "{}"
+
+    def check(self) -> None:
+        _int("variant", self.variant)
+        _int("seed", self.seed)
+        _length("placement_dxy_m", self.placement_dxy_m, 2)
+        _length("object_scale", self.object_scale, 3)
+        _length("object_shape_field", self.object_shape_field, 13)
+        _length("exposure_gain_wave", self.exposure_gain_wave, 3)
+        _length("link_length_error_m", self.link_length_error_m, len(self.posture_offset_rad))
+        _length("torque_offset_Nm", self.torque_offset_Nm, len(self.posture_offset_rad))
+        for name in ("placement_dxy_m", "posture_offset_rad", "object_scale", "object_shape_field",
+                     "link_length_error_m", "torque_offset_Nm", "exposure_gain_wave"):
+            _finite(name, getattr(self, name))
+        for name in ("placement_yaw_rad", "closing_speed_factor", "motion_amplitude_factor",
+                     "motion_timing_factor", "object_shape_rms_m", "joint_stiffness_Nm_per_rad",
+                     "encoder_step_rad", "torque_noise_Nm", "pixel_noise"):
+            _finite(name, [getattr(self, name)])
+        _int("jpeg_quality", self.jpeg_quality, 1)
+
+
 class SceneInit(Message, tag="SceneInit"):
     """What the estimator is told before it starts: model ids, the initial estimate of the object
     pose in P and its standard deviations (m, rad), and the joint-bias standard deviation (rad)."""
@@ -333,7 +400,7 @@ class SceneInit(Message, tag="SceneInit"):
 
 MESSAGE_TYPES: tuple[type[Message], ...] = (
     JointState, Image, CameraInfo, ContactSet, TorqueContacts, FeatureSet, GraspEstimate,
-    GroundTruth, SceneInit,
+    GroundTruth, RunTruth, SceneInit,
 )
 
 # Key (below the namespace) -> message type on it. One type per key.
@@ -346,8 +413,37 @@ KEYS: dict[str, type[Message]] = {
     "torque/contacts": TorqueContacts,
     "vision/features": FeatureSet,
     "fusion/estimate": GraspEstimate,
-    "sim/ground_truth": GroundTruth,
 }
+
+# Simulator truth lives on ``truth/<namespace>/<suffix>``: outside the namespace, so that no
+# estimator-side subscription such as ``graspstate/**`` can receive it by a wildcard. Only
+# evaluation reads it; the player publishes it only when asked (``--with-ground-truth``).
+TRUTH_ROOT = "truth"
+TRUTH_KEYS: dict[str, type[Message]] = {
+    "ground_truth": GroundTruth,
+    "run": RunTruth,
+}
+
+
+def truth_key(namespace: str, suffix: str) -> str:
+    """The full truth key ``truth/<namespace>/<suffix>`` (``suffix`` one of TRUTH_KEYS)."""
+    if suffix not in TRUTH_KEYS:
+        raise ValueError(f"no truth key `{suffix}`; expected one of {', '.join(TRUTH_KEYS)}")
+    return f"{TRUTH_ROOT}/{namespace}/{suffix}"
+
+
+def is_truth_key(key: str) -> bool:
+    """True for a key of the truth tree (``truth/<namespace>/...``)."""
+    return key.startswith(TRUTH_ROOT + "/")
+
+
+def truth_suffix(key: str) -> str | None:
+    """The TRUTH_KEYS suffix of a truth key (``truth/<ns>/ground_truth`` -> ``ground_truth``),
+    or None for any other key."""
+    if not is_truth_key(key):
+        return None
+    last = key.rsplit("/", 1)[-1]
+    return last if last in TRUTH_KEYS and key.count("/") >= 2 else None
 
 M = TypeVar("M", bound=Message)
 
@@ -373,6 +469,9 @@ def decode(kind: type[M], data: bytes) -> M:
 
 def type_for_key(key: str) -> type[Message]:
     """The message type of a full key such as ``graspstate/hand/joint_state``."""
+    truth = truth_suffix(key)
+    if truth is not None:
+        return TRUTH_KEYS[truth]
     for suffix, kind in KEYS.items():
         if key == suffix or key.endswith("/" + suffix):
             return kind
@@ -410,6 +509,17 @@ def example(kind: type[M], stamp_ns: int = 1_000_000_000, seq: int = 0) -> M:
         "GroundTruth": {
             "X_PO": pose, "q_true_rad": [0.1, -0.2], "bias_rad": [0.0, 0.01],
             "contact_links": ["index_distal"],
+        },
+        "RunTruth": {
+            "scenario": "ketchup", "variant": 1, "seed": 3, "realism": "paper",
+            "placement_dxy_m": [0.004, -0.002], "placement_yaw_rad": 0.1,
+            "closing_speed_factor": 1.1, "motion_amplitude_factor": 0.9,
+            "motion_timing_factor": 1.2, "posture_offset_rad": [0.01, -0.02],
+            "object_scale": [1.01, 0.99, 1.0], "object_shape_field": [10.0] * 9 + [0.0] * 3
+            + [0.001], "object_shape_rms_m": 0.0007, "link_length_error_m": [0.0003, -0.0002],
+            "joint_stiffness_Nm_per_rad": 60.0, "encoder_step_rad": 0.0015,
+            "torque_offset_Nm": [0.01, -0.01], "torque_noise_Nm": 0.02, "camera_pose_error": pose,
+            "exposure_gain_wave": [0.1, 7.0, 0.5], "pixel_noise": 2.0, "jpeg_quality": 80,
         },
         "SceneInit": {
             "scenario": "ketchup", "hand_model": "graspstate_hand", "object_model": "ketchup",

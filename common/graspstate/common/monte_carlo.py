@@ -19,11 +19,17 @@ recording depends only on ``(seed, k)``, so results do not depend on the number 
   (``chi2(6N)/N`` quantiles): a consistent filter lands inside it 95 % of the time;
 - ``coverage_95``: the share of (run, ground-truth stamp) samples whose truth lies inside the
   estimate's 95 % ellipsoid (consistent: 0.95).
+
+:func:`error_bands` reduces the same runs over time: every run keeps its errors at the
+ground-truth stamps (:class:`~graspstate.common.evaluation.ErrorSeries`), and at each stamp the
+bands are the median and the 5 % and 95 % quantiles over the runs (``numpy.quantile``, linear
+interpolation), for the error-over-time plots of ``graspstate eval --monte-carlo N --plots DIR``.
 """
 
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
@@ -38,6 +44,7 @@ from graspstate.common import frames as fr
 from graspstate.common.estimation.config import EkfConfig
 from graspstate.common.estimation.estimator import Mode
 from graspstate.common.evaluation import (
+    ErrorSeries,
     ModeResult,
     RecordingResult,
     evaluate_recording,
@@ -47,6 +54,7 @@ from graspstate.common.messages import SceneInit
 from graspstate.common.recording import RecordingError, RecordingReader
 
 F64 = NDArray[np.float64]
+F32 = NDArray[np.float32]
 
 DIVERGED_FACTOR = 2.0
 DIVERGED_EXTRA_MM = 20.0
@@ -122,6 +130,66 @@ def summarize(runs: Sequence[ModeResult]) -> MonteCarloSummary:
         coverage_95=float(np.mean([r.coverage_95 for r in runs])))
 
 
+BAND_QUANTILES = (0.05, 0.5, 0.95)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class ErrorBands:
+    """One mode's errors over time across Monte Carlo runs: at each time ``t_s`` (k,) (seconds
+    since the recording's start), the median and the 5 % and 95 % quantiles over the runs of the
+    position error (mm) and the rotation error (deg), each (k,). ``runs``: the runs combined;
+    ``count`` (k,): the runs with a sample at each time (all of them unless runs were scored
+    from different stamps, e.g. of different lengths)."""
+
+    mode: str
+    runs: int
+    t_s: F64
+    pos_median_mm: F64
+    pos_p05_mm: F64
+    pos_p95_mm: F64
+    rot_median_deg: F64
+    rot_p05_deg: F64
+    rot_p95_deg: F64
+    count: NDArray[np.int64]
+
+
+def _aligned(series: Sequence[ErrorSeries]) -> tuple[F64, F64, F64]:
+    """The union of the series' times (k,) and their position and rotation errors on it,
+    (runs, k) each, NaN where a run has no sample."""
+    if all(np.array_equal(s.t_s, series[0].t_s) for s in series):  # the usual case: one grid
+        return (np.asarray(series[0].t_s, dtype=np.float64),
+                np.stack([s.pos_err_mm for s in series]).astype(np.float64),
+                np.stack([s.rot_err_deg for s in series]).astype(np.float64))
+    t = np.unique(np.concatenate([s.t_s for s in series]))
+    pos = np.full((len(series), len(t)), np.nan)
+    rot = np.full((len(series), len(t)), np.nan)
+    for i, s in enumerate(series):
+        idx = np.searchsorted(t, s.t_s)
+        pos[i, idx], rot[i, idx] = s.pos_err_mm, s.rot_err_deg
+    return t, pos, rot
+
+
+def error_bands(runs: Sequence[ModeResult]) -> ErrorBands:
+    """Median and 5-95 % quantile bands over time of one mode's runs (see :class:`ErrorBands`).
+    ``ValueError`` if there are no runs, they mix modes, or none has a scored sample."""
+    if not runs:
+        raise ValueError("no Monte Carlo runs to make error bands of")
+    if len({r.mode for r in runs}) != 1:
+        raise ValueError(f"error bands of one mode, got {sorted({r.mode for r in runs})}")
+    series = [r.series for r in runs if len(r.series)]
+    if not series:
+        raise ValueError(f"{runs[0].mode}: no run has errors over time to make bands of")
+    t, pos, rot = _aligned(series)
+    with warnings.catch_warnings():  # a time no run has a finite error at: NaN, no warning
+        warnings.simplefilter("ignore", RuntimeWarning)
+        qp = np.nanquantile(pos, BAND_QUANTILES, axis=0)
+        qr = np.nanquantile(rot, BAND_QUANTILES, axis=0)
+    return ErrorBands(mode=runs[0].mode, runs=len(runs), t_s=t,
+                      pos_median_mm=qp[1], pos_p05_mm=qp[0], pos_p95_mm=qp[2],
+                      rot_median_deg=qr[1], rot_p05_deg=qr[0], rot_p95_deg=qr[2],
+                      count=np.sum(np.isfinite(pos), axis=0).astype(np.int64))
+
+
 @dataclass(frozen=True, slots=True)
 class MonteCarloResult:
     """One recording's Monte Carlo: the summary per mode and every run (draw order)."""
@@ -135,6 +203,12 @@ class MonteCarloResult:
     def to_json(self) -> dict[str, Any]:
         return {"recording": self.recording, "scenario": self.scenario,
                 "results": [s.to_json() for s in self.summaries]}
+
+    def bands(self) -> tuple[ErrorBands, ...]:
+        """The error bands over time of every mode (the order of ``summaries``); a mode no run
+        scored a sample of (no ground truth after the first estimate) is left out."""
+        per_mode = [[run.results[j] for run in self.runs] for j in range(len(self.summaries))]
+        return tuple(error_bands(runs) for runs in per_mode if any(len(r.series) for r in runs))
 
 
 def _scene_of(path: Path) -> SceneInit:

@@ -12,7 +12,7 @@ from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
-from graspstate.common.messages import KEYS
+from graspstate.common.messages import KEYS, truth_key, truth_suffix
 
 
 class Recorded(Protocol):
@@ -65,9 +65,12 @@ def replay_key(recorded_key: str, namespace: str) -> str:
     """The key to publish a recorded key on.
 
     A key whose end is one of the known message keys (``hand/joint_state``, ...) is published
-    under ``namespace``, whatever namespace it was recorded under (or none); any other key is
-    published as recorded.
+    under ``namespace``, whatever namespace it was recorded under (or none); a truth key
+    (``truth/<ns>/ground_truth``) under ``truth/<namespace>/``; any other key as recorded.
     """
+    truth = truth_suffix(recorded_key)
+    if truth is not None:
+        return truth_key(namespace, truth)
     for suffix in KEYS:
         if recorded_key == suffix or recorded_key.endswith("/" + suffix):
             return f"{namespace}/{suffix}"
@@ -75,19 +78,24 @@ def replay_key(recorded_key: str, namespace: str) -> str:
 
 
 def select_keys(
-    available: Sequence[str], wanted: Sequence[str] | None, namespace: str
+    available: Sequence[str], wanted: Sequence[str] | None, namespace: str,
+    with_ground_truth: bool = False,
 ) -> list[str]:
     """The recorded keys to play: all of ``available`` when ``wanted`` is empty or None, else
     those matching an entry of ``wanted`` (equal to it, to ``namespace/entry``, or ending with
-    ``/entry``). Raises ValueError naming an entry that matches no recorded key."""
+    ``/entry``). Truth keys (``truth/...``) are played only ``with_ground_truth``, so that a
+    replay feeds the estimator nothing a real robot would not. Raises ValueError naming an entry
+    that matches no playable key."""
+    playable = [k for k in available if with_ground_truth or truth_suffix(k) is None]
     if not wanted:
-        return list(available)
+        return playable
     chosen: list[str] = []
     for entry in wanted:
-        hits = [k for k in available
+        hits = [k for k in playable
                 if k in (entry, f"{namespace}/{entry}") or k.endswith("/" + entry)]
         if not hits:
-            raise ValueError(f"--keys: `{entry}` matches no key of the recording "
-                             f"(keys: {', '.join(available) or 'none'})")
+            hidden = "" if with_ground_truth else " (truth keys need --with-ground-truth)"
+            raise ValueError(f"--keys: `{entry}` matches no key of the recording{hidden} "
+                             f"(keys: {', '.join(playable) or 'none'})")
         chosen.extend(k for k in hits if k not in chosen)
     return [k for k in available if k in chosen]  # recording order, no duplicates

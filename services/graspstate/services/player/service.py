@@ -4,8 +4,10 @@ Reads: an MCAP recording (every channel, or those chosen by ``--keys``).
 Writes: each recorded key, with the recorded payload bytes unchanged (no decode, no re-encode),
 encoding ``application/msgpack``, ``CongestionControl.BLOCK`` (a replay loses nothing). Keys ending
 in a known message key (``hand/joint_state``: JointState, ``camera/image``: Image,
-``camera/info``: CameraInfo, ``sim/ground_truth``: GroundTruth, ... see ``messages.KEYS``) are
-published under ``--namespace``; other keys as recorded.
+``camera/info``: CameraInfo, ... see ``messages.KEYS``) are published under ``--namespace``;
+other keys as recorded. Simulator truth (``truth/NS/ground_truth``, ``truth/NS/run``) is played
+only with ``--with-ground-truth``, on ``truth/<--namespace>/...``: outside the namespace, so no
+``NS/**`` subscriber of the estimator receives it.
 Liveliness: ``NS/health/player`` while it runs.
 
 Message i of a pass is published ``(stamp_i - stamp_0) / speed`` seconds after the pass starts
@@ -37,6 +39,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--keys", default="",
                         help="comma-separated keys to play (full, or below the namespace, or a "
                              "key's end such as hand/joint_state); default: all")
+    parser.add_argument("--with-ground-truth", action="store_true",
+                        help="also publish the simulator's truth keys (truth/NS/...), for a "
+                             "live evaluation or a visualiser; off by default")
     parser.add_argument("--loop", action="store_true", help="start again at the end, until stopped")
     parser.add_argument("--wait-for", default="", metavar="SERVICES",
                         help="comma-separated services whose NS/health/<service> token must exist "
@@ -53,7 +58,8 @@ def run(args: argparse.Namespace) -> int:
         check_speed(args.speed)
         reader = RecordingReader(args.recording)
         recorded = [c.key for c in reader.channels()]
-        keys = select_keys(recorded, _split(args.keys), args.namespace)
+        keys = select_keys(recorded, _split(args.keys), args.namespace,
+                           with_ground_truth=args.with_ground_truth)
         targets = {k: replay_key(k, args.namespace) for k in keys}
         for target in targets.values():
             transport.check_key(target)

@@ -2,8 +2,10 @@
 
 Reads: ``NS/**`` (or the ``--keys`` patterns): every key, e.g. ``NS/hand/joint_state``
 (JointState), ``NS/camera/image`` (Image), ``NS/camera/info`` (CameraInfo),
-``NS/fusion/estimate`` (GraspEstimate), ``NS/sim/ground_truth`` (GroundTruth); any other key too
-if its payload is a msgpack map with ``stamp_ns``. Query replies are not samples and are not seen.
+``NS/fusion/estimate`` (GraspEstimate); any other key too if its payload is a msgpack map with
+``stamp_ns``. With ``--with-ground-truth`` also the simulator's truth, ``truth/NS/**``
+(GroundTruth, RunTruth), which lives outside the namespace. Query replies are not samples and
+are not seen.
 Writes: the MCAP file only (payload bytes unchanged, log time = the message's ``stamp_ns``;
 channels of known keys carry their JSON Schema). Chunks are flushed as they fill, so a killed
 recorder leaves a file readable up to its last full chunk; SIGINT/SIGTERM close it cleanly
@@ -28,6 +30,7 @@ import zenoh
 
 from graspstate.common import transport
 from graspstate.common.log import get_logger
+from graspstate.common.messages import TRUTH_ROOT
 from graspstate.common.recording import RecordingWriter
 from graspstate.services.recorder.core import SampleRecorder
 
@@ -40,6 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--keys", default="**", metavar="PATTERN",
                         help="comma-separated key expressions to record, below the namespace "
                              "unless they start with it (default: %(default)s, i.e. NS/**)")
+    parser.add_argument("--with-ground-truth", action="store_true",
+                        help="also record the simulator's truth keys (truth/NS/**)")
     parser.add_argument("--chunk-size", type=int, default=1 << 20, metavar="BYTES",
                         help="MCAP chunk size; a chunk is flushed to disk when full "
                              "(default: %(default)s)")
@@ -53,6 +58,8 @@ def run(args: argparse.Namespace) -> int:
                     for p in args.keys.split(",") if p.strip()]
         if not patterns:
             raise ValueError("--keys: no key expression given")
+        if args.with_ground_truth:
+            patterns.append(f"{TRUTH_ROOT}/{args.namespace}/**")
         if args.chunk_size <= 0:
             raise ValueError(f"--chunk-size is {args.chunk_size}, expected > 0")
     except ValueError as exc:

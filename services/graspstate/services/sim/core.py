@@ -28,11 +28,13 @@ from numpy.typing import NDArray
 
 from graspstate.common import frames
 from graspstate.common.messages import Message
-from graspstate.common.models.hand import DEFAULT_HAND_URDF
+from graspstate.common.models.hand import DEFAULT_HAND_URDF, HandModel
 from graspstate.services.sim import driver as drv
+from graspstate.services.sim import realism as rl
 from graspstate.services.sim.render import CameraRenderer
 from graspstate.services.sim.scenarios import Scenario
 from graspstate.services.sim.scene import TIMESTEP_S, Scene, build_scene
+from graspstate.services.sim.variants import VariantDraw, apply_variant, draw_variant
 
 F64 = NDArray[np.float64]
 
@@ -51,14 +53,19 @@ def hand_model_id(urdf: Path) -> str:
 
 @dataclass(frozen=True)
 class SimConfig:
-    """One run: duration (s), seed, sensors, camera on/off, initial-estimate offset.
+    """One run: duration (s; None: the scenario's, which a variant may lengthen), seed (sensor
+    noise, biases and the realism draws), variant (the true motion,
+    :mod:`graspstate.services.sim.variants`), realism level
+    (:mod:`graspstate.services.sim.realism`), sensors, camera on/off, initial-estimate offset.
 
     ``init_offset`` is ``(dx, dy, dz, rx, ry, rz)`` (m, rad) in P, applied to the true start pose
     to make ``SceneInit.X_PO_init``; None takes the scenario's default (e.g. ketchup: 20 mm up).
     """
 
-    duration_s: float
+    duration_s: float | None = None
     seed: int = 0
+    variant: int = 0
+    realism: str = "paper"
     driver: drv.DriverConfig = field(default_factory=drv.DriverConfig)
     camera: bool = True
     init_offset: tuple[float, float, float, float, float, float] | None = None
@@ -67,11 +74,15 @@ class SimConfig:
 
     def check(self) -> None:
         """Raise ValueError naming the first bad field."""
-        if not (np.isfinite(self.duration_s) and self.duration_s > 0.0):
+        if self.duration_s is not None and not (np.isfinite(self.duration_s)
+                                                and self.duration_s > 0.0):
             raise ValueError(f"duration {self.duration_s} s: expected > 0")
         self.driver.check()
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ValueError(f"seed {self.seed!r}: expected an integer >= 0")
+        for name in ("seed", "variant"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"{name} {v!r}: expected an integer >= 0")
+        rl.level(self.realism).check()
         step_ns = round(TIMESTEP_S * 1e9)
         period_ns = 1e9 / self.driver.joint_rate_hz
         if abs(period_ns / step_ns - round(period_ns / step_ns)) > 1e-9 or period_ns < step_ns:
@@ -90,13 +101,24 @@ class Simulation:
 
     def __init__(self, scenario: Scenario, config: SimConfig) -> None:
         config.check()
-        self.scenario = scenario
         self.config = config
-        self.scene: Scene = build_scene(scenario.scene_spec(config.hand_urdf))
+        self.base_scenario = scenario
+        # Streams 0-3 are the driver's (bias, joint noise, torque noise, pixels); 4 and 5 draw the
+        # realism values and the scene's appearance, so neither changes the sensor noise.
+        streams = np.random.SeedSequence(config.seed).spawn(6)
+        hand = HandModel.from_urdf(config.hand_urdf)
+        self.variant: VariantDraw = draw_variant(config.variant, list(hand.joint_names))
+        self.scenario = apply_variant(scenario, self.variant)
+        self.scene: Scene = build_scene(
+            self.scenario.scene_spec(config.hand_urdf), realism=rl.level(config.realism),
+            realism_rng=np.random.default_rng(streams[4]),
+            appearance_rng=np.random.default_rng(streams[5]), hand=hand)
         self.data = mujoco.MjData(self.scene.model)
-        self.driver = drv.Driver(list(self.scene.hand.joint_names), config.driver, config.seed)
+        self.driver = drv.Driver(list(self.scene.hand.joint_names), config.driver, config.seed,
+                                 self.scene.realism)
         self._step_ns = round(TIMESTEP_S * 1e9)
-        self.n_steps = round(config.duration_s / TIMESTEP_S)
+        self.duration_s = config.duration_s or self.scenario.duration_s
+        self.n_steps = round(self.duration_s / TIMESTEP_S)
         self.step_index = 0
         self._joint_div = round(1e9 / config.driver.joint_rate_hz / self._step_ns)
         self._truth_div = self._joint_div * max(
@@ -110,6 +132,9 @@ class Simulation:
 
     def key(self, suffix: str) -> str:
         return f"{self.config.namespace}/{suffix}"
+
+    def truth_key(self, suffix: str) -> str:
+        return drv.truth(self.config.namespace, suffix)
 
     def initial_estimate(self, X_PO_true: F64) -> F64:
         """``X_PO_init`` for SceneInit: the true pose moved by the configured offset (in P)."""
@@ -130,6 +155,9 @@ class Simulation:
             yield self.key(drv.KEY_SCENE), dv.scene_init(
                 START_NS, self.scenario.name, hand_model_id(self.config.hand_urdf),
                 self.scenario.object_name, self.initial_estimate(X_PO0))
+            yield self.truth_key(drv.TRUTH_RUN), dv.run_truth(
+                START_NS, self.scenario.name, self.variant, self.config.seed,
+                np.asarray(sc.obj.mesh_vertices))
             next_frame = 0
             for k in range(self.n_steps + 1):
                 self.step_index = k
@@ -143,7 +171,7 @@ class Simulation:
                 X_WP = sc.palm_pose(d)
                 if k % self._truth_div == 0:
                     X_PO = frames.inverse(X_WP) @ sc.object_pose(d)
-                    out.append((self.key(drv.KEY_TRUTH),
+                    out.append((self.truth_key(drv.TRUTH_SAMPLES),
                                 dv.ground_truth(stamp, X_PO, q_true, sc.contact_links(d))))
                 if camera is not None and k * self._step_ns >= next_frame * 1e9 / cam_rate:
                     next_frame = int(np.floor(k * self._step_ns * cam_rate / 1e9)) + 1
@@ -151,7 +179,7 @@ class Simulation:
                     rgb = camera.render(d, sc.camera_id)
                     info = dv.camera_info(stamp, rgb.shape[1], rgb.shape[0], sc.K, X_PC)
                     out += [(self.key(drv.KEY_INFO), info),
-                            (self.key(drv.KEY_IMAGE), dv.image(stamp, rgb))]
+                            (self.key(drv.KEY_IMAGE), dv.image(stamp, rgb, t))]
                 sc.set_targets(d, self._target(t))
                 mujoco.mj_step2(sc.model, d)
                 if joints_due:

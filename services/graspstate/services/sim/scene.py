@@ -36,6 +36,7 @@ from numpy.typing import NDArray
 from graspstate.common import frames
 from graspstate.common.models.hand import DEFAULT_HAND_URDF, HandModel
 from graspstate.common.models.objects import ObjectModel
+from graspstate.services.sim import realism as rl
 from graspstate.services.sim.tags import add_tag
 
 F64 = NDArray[np.float64]
@@ -104,6 +105,7 @@ class Scene:
     camera_id: int
     K: F64  # (3, 3) intrinsics of the camera, px
     q_init: F64  # (nq,) joints at the start
+    realism: rl.RealismDraw  # how the simulated hand, object and sensors differ from the models
     hand_body_link: dict[int, str] = field(default_factory=dict)  # MuJoCo body id -> link name
 
     # ----- state access -------------------------------------------------------------------
@@ -215,6 +217,17 @@ def _add_hand(spec: mujoco.MjSpec, hand: HandModel, torque_scale: float) -> None
         act.ctrlrange = [float(hand.q_lower[i]), float(hand.q_upper[i])]
 
 
+def _perturb_links(spec: mujoco.MjSpec, hand: HandModel, errors_m: F64) -> None:
+    """Lengthen each joint's offset from its parent link by ``errors_m`` (nq,) m: the body a
+    joint moves sits that much further along its URDF origin (link-length tolerance)."""
+    for name, err in zip(hand.joint_names, errors_m, strict=True):
+        body = spec.joint(name).parent
+        pos = np.asarray(body.pos, float)
+        norm = float(np.linalg.norm(pos))
+        if err and norm > 1e-9:
+            body.pos = (pos * (1.0 + err / norm)).tolist()
+
+
 def _add_arm(spec: mujoco.MjSpec, palm: mujoco.MjsBody, X_WP: F64) -> None:
     """Free the palm and weld it to the mocap body ``arm`` at the same pose."""
     pos, quat = X_WP[:3, 3].tolist(), _quat(X_WP[:3, :3])
@@ -226,16 +239,21 @@ def _add_arm(spec: mujoco.MjSpec, palm: mujoco.MjsBody, X_WP: F64) -> None:
                       data=[0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 1, 0])
 
 
-def _add_object(spec: mujoco.MjSpec, obj: ObjectModel, X_WO: F64,
-                friction: float) -> mujoco.MjsBody:
+def _add_object(spec: mujoco.MjSpec, obj: ObjectModel, X_WO: F64, friction: float,
+                realism: rl.RealismDraw) -> mujoco.MjsBody:
+    """The object as simulated: the model's pieces, parts and tags mapped by the run's shape
+    mismatch (``realism.deform``, identity at realism ``none``), at the model's mass."""
     body = spec.worldbody.add_body(name="object", pos=X_WO[:3, 3].tolist(),
                                    quat=_quat(X_WO[:3, :3]))
     body.add_freejoint(name="object_free")
-    volumes = [p.volume_m3 for p in obj.pieces]
+    pieces = [realism.deform(np.asarray(p.vertices_O, float)) for p in obj.pieces]
+    # The model's mass (a scaled object of the same material would be heavier: the estimator
+    # does not use the mass, the squeeze does not care) spread over the scaled volume.
+    volumes = [p.volume_m3 * float(np.prod(realism.object_scale)) for p in obj.pieces]
     density = obj.mass_kg / float(sum(volumes))
-    for k, piece in enumerate(obj.pieces):
+    for k, verts in enumerate(pieces):
         mesh = spec.add_mesh(name=f"object_piece_{k}")
-        mesh.uservert = np.asarray(piece.vertices_O, float).ravel().tolist()
+        mesh.uservert = verts.ravel().tolist()
         body.add_geom(name=f"object_piece_{k}", type=mujoco.mjtGeom.mjGEOM_MESH,
                       meshname=mesh.name, density=density, group=GROUP_COLLISION,
                       contype=_WORLD_BITS[0], conaffinity=_WORLD_BITS[1],
@@ -243,15 +261,15 @@ def _add_object(spec: mujoco.MjSpec, obj: ObjectModel, X_WO: F64,
                       solimp=CONTACT_SOLIMP, rgba=[0.2, 0.8, 0.2, 0.5])
     for part in obj.parts:
         mesh = spec.add_mesh(name=f"object_{part.name}")
-        mesh.uservert = np.asarray(part.vertices, float).ravel().tolist()
+        mesh.uservert = realism.deform(np.asarray(part.vertices, float)).ravel().tolist()
         mesh.userface = np.asarray(part.faces, np.int64).ravel().tolist()
         rgba = list(part.rgba)
         body.add_geom(name=f"object_{part.name}", type=mujoco.mjtGeom.mjGEOM_MESH,
                       meshname=mesh.name, contype=0, conaffinity=0, group=GROUP_VISUAL,
                       density=0.0, rgba=rgba)
     for k, tag in enumerate(obj.tags):
-        add_tag(spec, body, f"object_tag_{k}", tag.tag_id, tag.size_m, np.asarray(tag.X_OT),
-                group=GROUP_TAG)
+        add_tag(spec, body, f"object_tag_{k}", tag.tag_id, tag.size_m,
+                realism.deform_pose(np.asarray(tag.X_OT)), group=GROUP_TAG)
     return body
 
 
@@ -293,18 +311,37 @@ def _add_environment(spec: mujoco.MjSpec, scene: SceneSpec) -> None:
     world.add_camera(name="head", pos=list(cam.pos_W), quat=_quat(R), fovy=cam.fovy_deg)
 
 
-def build_scene(scene: SceneSpec) -> Scene:
-    """Compile the MuJoCo model of ``scene`` and find the indices the simulation uses."""
-    hand = HandModel.from_urdf(scene.hand_urdf)
+def build_scene(scene: SceneSpec, realism: rl.RealismConfig | None = None,
+                realism_rng: np.random.Generator | None = None,
+                appearance_rng: np.random.Generator | None = None,
+                hand: HandModel | None = None) -> Scene:
+    """Compile the MuJoCo model of ``scene`` and find the indices the simulation uses.
+
+    ``realism`` (default ``none``) draws with ``realism_rng`` how the simulated hand and object
+    differ from the models; with its appearance knobs on, ``appearance_rng`` draws the object
+    print, table texture and distractor (:mod:`graspstate.services.sim.appearance`). ``hand``
+    is the model of ``scene.hand_urdf`` if the caller has loaded it already.
+    """
+    hand = hand or HandModel.from_urdf(scene.hand_urdf)
     obj = ObjectModel.load(scene.object_name)
+    cfg = realism or rl.LEVELS["none"]
+    half_extent = 0.5 * float(np.min(np.ptp(np.asarray(obj.mesh_vertices), axis=0)))
+    draw = rl.draw(cfg, realism_rng or np.random.default_rng(0), hand.nq, half_extent)
     spec = mujoco.MjSpec.from_file(str(scene.hand_urdf))
     spec.modelname = f"graspstate_{scene.object_name}"
     _add_hand(spec, hand, scene.torque_scale)
+    _perturb_links(spec, hand, draw.link_length_error_m)
     root = spec.worldbody.first_body()
     _add_arm(spec, root, scene.X_WP)
     friction = obj.friction if scene.object_friction is None else scene.object_friction
-    _add_object(spec, obj, scene.X_WO, friction)
+    _add_object(spec, obj, scene.X_WO, friction, draw)
     _add_environment(spec, scene)
+    if cfg.object_print or cfg.table_texture or cfg.distractor:
+        from graspstate.services.sim.appearance import AppearanceConfig, add_appearance
+        draw.appearance.update(add_appearance(
+            spec, obj, scene.X_WO, scene.camera, appearance_rng or np.random.default_rng(1),
+            AppearanceConfig(object_print=cfg.object_print, table_texture=cfg.table_texture,
+                             distractor=cfg.distractor)))
     model = spec.compile()
 
     def jid(name: str) -> int:
@@ -330,5 +367,5 @@ def build_scene(scene: SceneSpec) -> Scene:
         camera_id=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "head"),
         K=intrinsics(scene.camera.width, scene.camera.height, scene.camera.fovy_deg),
         q_init=np.array([scene.posture_init.get(n, 0.0) for n in hand.joint_names]),
-        hand_body_link=hand_links,
+        realism=draw, hand_body_link=hand_links,
     )
