@@ -147,8 +147,12 @@ def test_each_paper_knob_is_in_the_run_truth_and_acts(tmp_path: Path) -> None:
     by_stamp = {g.stamp_ns: g for g in gt}
     pairs = [(j, by_stamp[j.stamp_ns]) for j in js if j.stamp_ns in by_stamp]
     resid = np.array([np.array(j.q_rad) - g.q_true_rad - np.array(g.bias_rad) for j, g in pairs])
-    tau = np.array([j.tau_Nm for j, _ in pairs]) - np.array(run.torque_offset_Nm)
-    elastic = tau / run.joint_stiffness_Nm_per_rad
+    tau_true = np.array([g.tau_true_Nm for _, g in pairs])
+    elastic = tau_true / run.joint_stiffness_Nm_per_rad
+    # Torque sensors: the true torque, the run's offset, white noise of the stated size.
+    tau_err = np.array([j.tau_Nm for j, _ in pairs]) - tau_true - np.array(run.torque_offset_Nm)
+    assert np.std(tau_err) == pytest.approx(run.torque_noise_Nm, rel=0.1)
+    assert abs(np.mean(tau_err)) < 0.1 * run.torque_noise_Nm
     # What is left is encoder noise (0.1 deg) and quantisation (0.088 deg / sqrt(12)).
     left = resid - elastic
     assert np.std(left) < np.radians(0.16) and np.std(elastic) > 0.0

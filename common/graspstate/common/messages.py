@@ -298,17 +298,21 @@ class GraspEstimate(Message, tag="GraspEstimate"):
 
 class GroundTruth(Message, tag="GroundTruth"):
     """Simulator truth, for evaluation only: object pose in P, true joint positions and biases
-    (rad), and the links touching the object."""
+    (rad), the links touching the object, and (if known) the true joint torques (N m)."""
 
     X_PO: Pose
     q_true_rad: list[float]
     bias_rad: list[float]
     contact_links: list[str] = []
+    tau_true_Nm: list[float] = []
 
     def check(self) -> None:
         _length("bias_rad", self.bias_rad, len(self.q_true_rad))
         _finite("q_true_rad", self.q_true_rad)
         _finite("bias_rad", self.bias_rad)
+        if self.tau_true_Nm:
+            _length("tau_true_Nm", self.tau_true_Nm, len(self.q_true_rad))
+            _finite("tau_true_Nm", self.tau_true_Nm)
 
 
 class RunTruth(Message, tag="RunTruth"):

@@ -169,10 +169,10 @@ class Simulation:
                 joints_due = k % self._joint_div == 0
                 q_true = sc.joint_positions(d)
                 X_WP = sc.palm_pose(d)
-                if k % self._truth_div == 0:
+                truth_due = k % self._truth_div == 0
+                if truth_due:  # the state at t; the torques at t come from mj_step2 below
                     X_PO = frames.inverse(X_WP) @ sc.object_pose(d)
-                    out.append((self.truth_key(drv.TRUTH_SAMPLES),
-                                dv.ground_truth(stamp, X_PO, q_true, sc.contact_links(d))))
+                    links = sc.contact_links(d)
                 if camera is not None and k * self._step_ns >= next_frame * 1e9 / cam_rate:
                     next_frame = int(np.floor(k * self._step_ns * cam_rate / 1e9)) + 1
                     X_PC = frames.inverse(X_WP) @ sc.camera_pose(d)
@@ -182,9 +182,12 @@ class Simulation:
                             (self.key(drv.KEY_IMAGE), dv.image(stamp, rgb, t))]
                 sc.set_targets(d, self._target(t))
                 mujoco.mj_step2(sc.model, d)
+                tau_true = sc.joint_torques(d)
+                if truth_due:
+                    out.insert(0, (self.truth_key(drv.TRUTH_SAMPLES),
+                                   dv.ground_truth(stamp, X_PO, q_true, links, tau_true)))
                 if joints_due:
-                    yield self.key(drv.KEY_JOINTS), dv.joint_state(stamp, q_true,
-                                                                   sc.joint_torques(d))
+                    yield self.key(drv.KEY_JOINTS), dv.joint_state(stamp, q_true, tau_true)
                 yield from out
         finally:
             if camera is not None:

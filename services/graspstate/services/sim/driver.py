@@ -159,12 +159,14 @@ class Driver:
                           X_PC=Pose.from_matrix(np.asarray(X_PC_true) @ self.realism.X_CC_err))
 
     def ground_truth(self, stamp_ns: int, X_PO: F64, q_true_rad: F64,
-                     contact_links: list[str]) -> GroundTruth:
-        """The truth for evaluation: object pose in P, true joints, biases, touching links."""
+                     contact_links: list[str], tau_true_Nm: F64) -> GroundTruth:
+        """The truth for evaluation: object pose in P, true joints, biases, touching links, and
+        the true joint torques (N m, before the torque sensors' offset and noise)."""
         return GroundTruth(stamp_ns=stamp_ns, seq=self._next_seq(TRUTH_SAMPLES),
                            X_PO=Pose.from_matrix(X_PO),
                            q_true_rad=np.asarray(q_true_rad, float).tolist(),
-                           bias_rad=self.bias_rad.tolist(), contact_links=list(contact_links))
+                           bias_rad=self.bias_rad.tolist(), contact_links=list(contact_links),
+                           tau_true_Nm=np.asarray(tau_true_Nm, float).tolist())
 
     def run_truth(self, stamp_ns: int, scenario: str, variant: VariantDraw, seed: int,
                   object_points_O: F64) -> RunTruth:
