@@ -264,7 +264,7 @@ def test_power_grasp_of_a_bottle(hand: HandModel) -> None:
     hi = np.r_[hand.q_upper, 0.06, 0.0125 + radius + 0.03, 0.6]
     rng = np.random.default_rng(3)
     best = min((least_squares(residual, lo + rng.random(len(lo)) * (hi - lo), bounds=(lo, hi))
-                for _ in range(3)), key=lambda r: r.cost)
+                for _ in range(6)), key=lambda r: r.cost)
     d, n = contacts(best.x)
     assert max(abs(d[i]) for i in touch) < 5e-4
     assert min(d[i] for i in others) > 0.0
@@ -428,3 +428,48 @@ def test_point_jacobians_batch_matches_single_and_finite_differences(model: Hand
         np.testing.assert_allclose(J, J_fd, atol=1e-6)
     with pytest.raises(ValueError):  # 2 links, 1 point
         model.point_jacobians(ws, [0, 1], np.zeros((1, 3)))
+
+
+def _pad(hand: HandModel, X: np.ndarray, digit: str, tilt: float) -> tuple[np.ndarray, np.ndarray]:
+    """A point on the distal link's domed pad, ``tilt`` rad from the pad (+z) towards the tip,
+    and the outward normal there, in P."""
+    i = hand.link_index(f"{digit}_distal")
+    v = hand.links[i].vertices_F[0]
+    r = float(v[:, 2].max())
+    n_F = np.array([np.sin(tilt), 0.0, np.cos(tilt)])
+    p_F = np.array([v[:, 0].max() - r, 0.0, 0.0]) + r * n_F
+    return X[i, :3, :3] @ p_F + X[i, :3, 3], X[i, :3, :3] @ n_F
+
+
+@pytest.mark.parametrize("finger", ["index", "middle"])
+def test_thumb_pad_meets_fingertip_pad_away_from_the_palm(hand: HandModel, finger: str) -> None:
+    """The thumb's CMC opposes it in front of the fingers: its pad and the finger's pad meet
+    (within 2 mm, normals opposed, pads at most 60 deg towards the tips) at least 60 mm out
+    from the palm's inner face (z_P = 12.5 mm), within the joint limits, clear of the palm."""
+    idx = [hand.joint_names.index(n) for n in (*THUMB, *(f"{finger}_{j}" for j in ("abd", *FLEX)))]
+    ws = hand.new_workspace()
+    height = 0.0125 + 0.065
+
+    def residual(s: np.ndarray) -> np.ndarray:
+        q = np.zeros(hand.nq)
+        q[idx] = s[:8]
+        X = hand.link_poses(q, ws)
+        pt, nt = _pad(hand, X, "thumb", s[8])
+        pf, nf = _pad(hand, X, finger, s[9])
+        return np.r_[(pt - pf) * 1e3, (nt + nf) * 5.0, min(0.0, pt[2] - height) * 1e3]
+
+    lo = np.r_[hand.q_lower[idx], 0.0, 0.0]
+    hi = np.r_[hand.q_upper[idx], np.radians(60.0), np.radians(60.0)]
+    rng = np.random.default_rng(0)
+    best = min((least_squares(residual, lo + rng.random(10) * (hi - lo), bounds=(lo, hi))
+                for _ in range(6)), key=lambda r: r.cost)
+    q = np.zeros(hand.nq)
+    q[idx] = best.x[:8]
+    X = hand.link_poses(q, ws)
+    pt, nt = _pad(hand, X, "thumb", best.x[8])
+    pf, nf = _pad(hand, X, finger, best.x[9])
+    assert np.linalg.norm(pt - pf) < 0.002
+    assert nt @ nf < -0.95
+    assert min(pt[2], pf[2]) - 0.0125 >= 0.060, (pt, pf)
+    for link in ("thumb_distal", "thumb_proximal", f"{finger}_distal", f"{finger}_middle"):
+        assert signed_distance(hand, X, 0, hand.link_index(link)) > 0.0, link

@@ -12,12 +12,15 @@ the thumb sits on the -y side, near the wrist.
 
 - Fingers: ``<f>_abd`` about the palm normal, then ``<f>_mcp``, ``<f>_pip``, ``<f>_dip`` whose
   positive rotation curls the finger towards +z. At q = 0 the fingers are straight along +x.
-- Thumb: rooted at the -y edge, 35 mm from the wrist end and 5 mm towards the inner face (a
-  thenar eminence). ``thumb_cmc_rot`` turns it about its own long axis (opposition), then
-  ``thumb_cmc_flex``, ``thumb_mcp``, ``thumb_ip`` curl it. At q = 0 it lies beside the palm,
-  pointing forward and 31 deg outward, pad facing +z; rotating it turns the pad towards the
-  fingers. The tests show that it opposes the index and middle fingertips around a 1 cm pen
-  and wraps a 6.5 cm bottle against the fingers and the palm.
+- Thumb: its CMC joint sits at the palm's -y edge, level with the palm centre (x 0) and 12 mm
+  towards the inner face (P (0, -44, 12) mm). At q = 0 it lies in the palm plane pointing out of
+  the -y edge (11 deg towards the fingers), pad facing +x. ``thumb_cmc_rot`` (about -x_P, -0.2 to
+  2.4 rad) is palmar abduction / opposition: it swings the thumb out of the palm plane in front
+  of the palm (1.57: standing along +z_P) and over it (above 1.57, leaning towards +y), the pad
+  kept facing the fingertips; ``thumb_cmc_flex`` (-0.6 to 1.2), ``thumb_mcp`` (-0.3 to 1.2) and
+  ``thumb_ip`` (-0.3 to 1.4) curl it towards its pad. The tests show that its pad meets the
+  index and middle fingertip pads 60+ mm out from the palm's inner face, and that it wraps a
+  6.5 cm bottle against the fingers and the palm.
 
 Every link is the convex hull of a few spheres (rounded boxes, domed fingertips), built in the link
 frame, which is the frame of the joint that moves it: the segment starts at the joint and runs
@@ -154,12 +157,14 @@ FINGER_THICK_M = 0.018
 KNUCKLE_M = 0.009  # abduction axis to flexion axis
 FINGER_SEGMENTS_M = (0.045, 0.028, 0.022)  # proximal, middle, distal
 FINGER_ROOTS = {"index": (-0.025, -0.06), "middle": (0.0, 0.0), "ring": (0.025, 0.06)}  # y (m), yaw
-THUMB_ROOT_M = (-0.010, -0.052, 0.005)  # thumb_cmc_rot origin in P, 5 mm towards the inner face
-THUMB_RPY_RAD = (0.0, 0.0, -0.55)  # thumb points forward and outward (towards -y) at q = 0
-THUMB_ROT_AXIS = (-1.0, 0.0, 0.0)  # in the thumb base frame
-THUMB_ROT_LIMITS = (-0.2, 1.75)
+THUMB_ROOT_M = (0.0, -0.044, 0.012)  # thumb_cmc_rot origin in P (the CMC joint), m
+THUMB_YAW_RAD = 0.2  # at q = 0 the thumb points this far forward (towards +x) from -y_P
+THUMB_LIFT_AXIS_P = (-1.0, 0.0, 0.0)  # thumb_cmc_rot axis in P: lifts the thumb towards +z
+THUMB_ROT_LIMITS = (-0.2, 2.4)
 THUMB_CMC_AXIS = FLEX_AXIS  # in the metacarpal frame
-THUMB_CMC_LIMITS = (-0.2, 1.2)
+THUMB_CMC_LIMITS = (-0.6, 1.2)
+THUMB_MCP_LIMITS = (-0.3, 1.2)
+THUMB_IP_LIMITS = (-0.3, 1.4)
 THUMB_SEGMENTS_M = (0.012, 0.042, 0.032, 0.026)  # base, metacarpal, proximal, distal
 THUMB_WIDTH_M = 0.020
 
@@ -187,7 +192,23 @@ def _finger(name: str, y: float, yaw: float) -> tuple[list[LinkSpec], list[Joint
     return links, joints
 
 
+def thumb_base_frame() -> tuple[np.ndarray, tuple[float, float, float]]:
+    """``R_PB`` (3x3) of the thumb's base frame B at q = 0 and the ``thumb_cmc_rot`` axis in B.
+
+    B: x along the thumb (out of the palm's -y edge, ``THUMB_YAW_RAD`` towards the fingers), z the
+    pad normal (in the palm plane, facing the fingers' side), y = z x x = -z_P.
+    """
+    c, s = math.cos(THUMB_YAW_RAD), math.sin(THUMB_YAW_RAD)
+    x_B = np.array([s, -c, 0.0])
+    z_B = np.array([c, s, 0.0])
+    R = np.column_stack([x_B, np.cross(z_B, x_B), z_B])
+    axis = R.T @ np.asarray(THUMB_LIFT_AXIS_P, float)
+    axis /= np.linalg.norm(axis)
+    return R, (float(axis[0]), float(axis[1]), float(axis[2]))
+
+
 def _thumb() -> tuple[list[LinkSpec], list[JointSpec]]:
+    from graspstate.common.frames import rpy_from_matrix
     lb, lmc, lp, ld = THUMB_SEGMENTS_M
     w, t = THUMB_WIDTH_M, FINGER_THICK_M + 0.002
     links = [
@@ -196,17 +217,20 @@ def _thumb() -> tuple[list[LinkSpec], list[JointSpec]]:
         LinkSpec("thumb_proximal", (segment(lp, w, t, 0.006),)),
         LinkSpec("thumb_distal", (segment(ld, w, t, 0.006, 0.0095),)),
     ]
+    R_PB, rot_axis = thumb_base_frame()
+    rpy = tuple(round(float(v), 12) + 0.0 for v in rpy_from_matrix(R_PB))
     joints = [
-        # About the thumb's own long axis (-x: positive turns the pad from +z towards the fingers).
+        # Palmar abduction / opposition: lifts the thumb out of the palm plane in front of it.
         JointSpec("thumb_cmc_rot", "revolute", "palm", "thumb_base", THUMB_ROOT_M,
-                  THUMB_RPY_RAD, THUMB_ROT_AXIS, *THUMB_ROT_LIMITS, 3.0),
+                  (rpy[0], rpy[1], rpy[2]), rot_axis, *THUMB_ROT_LIMITS, 3.0),
         JointSpec("thumb_cmc_flex", "revolute", "thumb_base", "thumb_metacarpal", (lb, 0.0, 0.0),
                   axis=THUMB_CMC_AXIS, lower=THUMB_CMC_LIMITS[0], upper=THUMB_CMC_LIMITS[1],
                   effort=5.0),
         JointSpec("thumb_mcp", "revolute", "thumb_metacarpal", "thumb_proximal", (lmc, 0.0, 0.0),
-                  axis=FLEX_AXIS, lower=-0.2, upper=1.4, effort=4.0),
+                  axis=FLEX_AXIS, lower=THUMB_MCP_LIMITS[0], upper=THUMB_MCP_LIMITS[1],
+                  effort=4.0),
         JointSpec("thumb_ip", "revolute", "thumb_proximal", "thumb_distal", (lp, 0.0, 0.0),
-                  axis=FLEX_AXIS, lower=-0.2, upper=1.5, effort=2.0),
+                  axis=FLEX_AXIS, lower=THUMB_IP_LIMITS[0], upper=THUMB_IP_LIMITS[1], effort=2.0),
     ]
     return links, joints
 

@@ -330,9 +330,9 @@
   <joint name="thumb_cmc_rot" type="revolute">
     <parent link="palm" />
     <child link="thumb_base" />
-    <origin xyz="-0.01 -0.052 0.005" rpy="0 0 -0.55" />
-    <axis xyz="-1 0 0" />
-    <limit lower="-0.2" upper="1.75" effort="3" velocity="3" />
+    <origin xyz="0 -0.044 0.012" rpy="-1.57079633 0 -1.37079633" />
+    <axis xyz="-0.198669331 0 -0.980066578" />
+    <limit lower="-0.2" upper="2.4" effort="3" velocity="3" />
     <dynamics damping="0.01" friction="0" />
   </joint>
   <joint name="thumb_cmc_flex" type="revolute">
@@ -340,7 +340,7 @@
     <child link="thumb_metacarpal" />
     <origin xyz="0.012 0 0" rpy="0 0 0" />
     <axis xyz="0 -1 0" />
-    <limit lower="-0.2" upper="1.2" effort="5" velocity="3" />
+    <limit lower="-0.6" upper="1.2" effort="5" velocity="3" />
     <dynamics damping="0.01" friction="0" />
   </joint>
   <joint name="thumb_mcp" type="revolute">
@@ -348,7 +348,7 @@
     <child link="thumb_proximal" />
     <origin xyz="0.042 0 0" rpy="0 0 0" />
     <axis xyz="0 -1 0" />
-    <limit lower="-0.2" upper="1.4" effort="4" velocity="3" />
+    <limit lower="-0.3" upper="1.2" effort="4" velocity="3" />
     <dynamics damping="0.01" friction="0" />
   </joint>
   <joint name="thumb_ip" type="revolute">
@@ -356,7 +356,7 @@
     <child link="thumb_distal" />
     <origin xyz="0.032 0 0" rpy="0 0 0" />
     <axis xyz="0 -1 0" />
-    <limit lower="-0.2" upper="1.5" effort="2" velocity="3" />
+    <limit lower="-0.3" upper="1.4" effort="2" velocity="3" />
     <dynamics damping="0.01" friction="0" />
   </joint>
   <joint name="index_abd" type="revolute">
