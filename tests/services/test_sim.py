@@ -17,7 +17,15 @@ import pytest
 from graspstate.cli import main as cli_main
 from graspstate.common import frames
 from graspstate.common.evaluation import load_models
-from graspstate.common.messages import CameraInfo, GroundTruth, Image, JointState, SceneInit
+from graspstate.common.messages import (
+    CameraInfo,
+    GroundTruth,
+    Image,
+    JointState,
+    Pose,
+    RunTruth,
+    SceneInit,
+)
 from graspstate.common.models.hand import DEFAULT_HAND_URDF
 from graspstate.common.models.objects import ObjectModel
 from graspstate.common.recording import RecordingReader
@@ -25,6 +33,7 @@ from graspstate.common.vision import apriltag
 from graspstate.services.sim import scenarios
 from graspstate.services.sim.core import SimConfig
 from graspstate.services.sim.driver import DriverConfig
+from graspstate.services.sim.experiment_checks import check_experiment
 from graspstate.services.sim.runner import run_to_recording
 from graspstate.services.sim.tags import tag_image
 
@@ -42,6 +51,7 @@ class Run:
     truth: list[GroundTruth]
     images: list[Image]
     infos: list[CameraInfo]
+    run: RunTruth
 
     def t(self, msg) -> float:
         return (msg.stamp_ns - self.init.stamp_ns) * 1e-9
@@ -52,12 +62,12 @@ class Run:
 
 def read_run(path: Path) -> Run:
     by_type: dict[type, list] = {SceneInit: [], JointState: [], GroundTruth: [], Image: [],
-                                 CameraInfo: []}
+                                 CameraInfo: [], RunTruth: []}
     with RecordingReader(path) as reader:
         for m in reader.messages():
             by_type[type(m.message)].append(m.message)
     return Run(by_type[SceneInit][0], by_type[JointState], by_type[GroundTruth],
-               by_type[Image], by_type[CameraInfo])
+               by_type[Image], by_type[CameraInfo], by_type[RunTruth][0])
 
 
 _RUNS: dict[str, Run] = {}
@@ -98,68 +108,33 @@ def test_recording_is_complete_and_small(name: str) -> None:
 
 @pytest.mark.parametrize("name", scenarios.SCENARIO_NAMES)
 def test_object_held_and_touched_while_grasped(name: str) -> None:
-    sc = scenarios.get(name)
-    run = shipped(name)
-    held = run.truth_between(sc.held_from_s, 1e9)
-    X0 = held[0].X_PO.matrix()
-    # Never falls: the object stays within a few centimetres of where the grasp put it (in P).
-    drift_mm = max(np.linalg.norm(g.X_PO.matrix()[:3, 3] - X0[:3, 3]) for g in held) * 1e3
-    assert drift_mm < 30.0, f"{name}: object moved {drift_mm:.0f} mm in the hand"
-    # MuJoCo reports hand-object contacts throughout the grasp, from at least two links.
-    touched = [len(g.contact_links) >= 2 for g in held]
-    assert np.mean(touched) > 0.95, f"{name}: {np.mean(touched):.0%} of samples with contacts"
+    """Each recording is a valid run of its experiment (held, touched, lifted, and the
+    experiment's own motion: tilt, turn, slide, reversals, contact links)."""
+    sc, run = scenarios.get(name), shipped(name)
+    problems = check_experiment(sc, run.truth, run.init.stamp_ns)
+    assert not problems, "\n".join(problems)
 
 
-def test_ketchup_tilts_in_the_hand_and_starts_20mm_too_high() -> None:
+def test_ketchup_starts_20mm_too_high() -> None:
     sc, run = scenarios.get("ketchup"), shipped("ketchup")
     X0 = run.truth[0].X_PO.matrix()
-    tilt = max(rotation_deg(X0, g.X_PO.matrix()) for g in run.truth)
-    assert tilt >= 5.0
     dp_P = run.init.X_PO_init.matrix()[:3, 3] - X0[:3, 3]
     up_P = sc.X_WP[:3, :3].T @ np.array([0.0, 0.0, 0.020])
     np.testing.assert_allclose(dp_P, up_P, atol=1e-6)
 
 
-def test_brush_turns_in_the_hand() -> None:
-    sc, run = scenarios.get("brush"), shipped("brush")
-    window = run.truth_between(*sc.windows["turn"])
-    poses = [g.X_PO.matrix() for g in window]
-    turn = max(rotation_deg(poses[0], X) for X in poses)
-    assert turn >= 15.0
-    # Fingertip grasp: the distal links carry the object during the turn.
-    assert all(any(k.endswith("_distal") for k in g.contact_links) for g in window)
-
-
-def test_water_slides_on_the_table_before_the_grasp() -> None:
-    sc, run = scenarios.get("water"), shipped("water")
-    X0 = run.truth[0].X_PO.matrix()
-    at_grasp = run.truth_between(0.0, sc.held_from_s)[-1]
-    slide_mm = np.linalg.norm(at_grasp.X_PO.matrix()[:3, 3] - X0[:3, 3]) * 1e3
-    assert slide_mm >= 30.0
-    # Pushed, not lifted: it stays upright on the table while it slides (palm fixed, so the
-    # height of the object in P does not change: P's y axis is the world's vertical here).
-    pushed = run.truth_between(*sc.windows["push"])
-    heights = [g.X_PO.matrix()[1, 3] for g in pushed]
-    assert np.ptp(heights) < 5e-3
-
-
-def test_pen_turns_back_and_forth_twice() -> None:
+def test_experiment_checks_reject_a_dropped_object() -> None:
+    """check_experiment is not vacuous: the pen's truth with the object fallen away fails."""
     sc, run = scenarios.get("pen"), shipped("pen")
-    window = run.truth_between(*sc.windows["turn"])
-    # Heading of the pen's long axis (z_O) in the palm plane; the pen turns about z_P.
-    axis = np.array([g.X_PO.matrix()[:3, 2] for g in window])
-    heading = np.degrees(np.unwrap(np.arctan2(axis[:, 0], axis[:, 1])))
-    # Count turning points with at least 5 deg of travel on either side (a zigzag filter).
-    reversals, extreme, direction = 0, heading[0], 0.0
-    for h in heading[1:]:
-        if direction == 0.0:
-            if abs(h - extreme) >= 5.0:
-                direction, extreme = float(np.sign(h - extreme)), h
-        elif (h - extreme) * direction > 0.0:
-            extreme = h
-        elif abs(h - extreme) >= 5.0:
-            direction, extreme, reversals = -direction, h, reversals + 1
-    assert reversals >= 3, f"{reversals} reversals, heading range {np.ptp(heading):.1f} deg"
+    dropped = []
+    for g in run.truth:
+        X = g.X_PO.matrix()
+        if run.t(g) > sc.held_from_s + 1.0:
+            X[:3, 3] += [0.0, 0.0, 0.1]
+        dropped.append(GroundTruth(stamp_ns=g.stamp_ns, X_PO=Pose.from_matrix(X),
+                                   q_true_rad=g.q_true_rad, bias_rad=g.bias_rad,
+                                   contact_links=[]))
+    assert check_experiment(sc, dropped, run.init.stamp_ns)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -168,15 +143,21 @@ def test_pen_turns_back_and_forth_twice() -> None:
 
 @pytest.mark.parametrize("name", ["ketchup", "pen"])
 def test_measured_joints_are_truth_plus_bias_plus_noise(name: str) -> None:
+    # Realism paper: the encoders read the motor side of elastic joints (q + tau / k), with the
+    # bias and white noise, quantised to the encoder step (RunTruth has k and the step).
     run = shipped(name)
+    k, step = run.run.joint_stiffness_Nm_per_rad, run.run.encoder_step_rad
+    assert k > 0.0 and step > 0.0
     truth = {g.stamp_ns: g for g in run.truth}
     pairs = [(np.array(j.q_rad), truth[j.stamp_ns]) for j in run.joints if j.stamp_ns in truth]
     assert len(pairs) > 1000
-    resid = np.array([q - np.array(g.q_true_rad) for q, g in pairs])
+    resid = np.array([q - np.array(g.q_true_rad) - np.array(g.tau_true_Nm) / k
+                      for q, g in pairs])
     bias = np.array(pairs[0][1].bias_rad)
     assert np.all(np.abs(bias) <= np.radians(3.0)) and np.ptp(bias) > np.radians(1.0)
     np.testing.assert_allclose(resid.mean(axis=0), bias, atol=np.radians(0.02))
-    np.testing.assert_allclose(resid.std(axis=0), np.radians(0.1), rtol=0.15)
+    expected_std = np.hypot(np.radians(0.1), step / np.sqrt(12.0))
+    np.testing.assert_allclose(resid.std(axis=0), expected_std, rtol=0.15)
     assert run.joints[0].names == run.init.joint_names
     assert all(j.tau_Nm is not None and len(j.tau_Nm) == len(j.names) for j in run.joints[:10])
 
@@ -185,7 +166,7 @@ def test_torques_respond_to_the_grasp() -> None:
     sc, run = scenarios.get("ketchup"), shipped("ketchup")
     tau = np.array([j.tau_Nm for j in run.joints])
     t = np.array([run.t(j) for j in run.joints])
-    before = np.abs(tau[t < 0.9]).max(axis=0)
+    before = np.abs(tau[t < 0.9] - np.array(run.run.torque_offset_Nm)).max(axis=0)
     during = np.abs(tau[(t > sc.held_from_s) & (t < sc.held_from_s + 1.0)]).mean(axis=0)
     assert before.max() < 0.1  # noise (0.02 N m) and free finger motion only
     assert during.max() > 0.5  # fingers pressing at their torque limits
@@ -211,7 +192,9 @@ def _tag_detections(run: Run, obj: ObjectModel, every: int = 1) -> tuple[int, in
             gt, info = truth.get(img.stamp_ns), infos[img.stamp_ns]
             if gt is None:
                 continue
-            X_CO = frames.inverse(info.X_PC.matrix()) @ gt.X_PO.matrix()
+            # The true camera pose: CameraInfo carries the calibrated one (off by X_err).
+            X_PC = info.X_PC.matrix() @ frames.inverse(run.run.camera_pose_error.matrix())
+            X_CO = frames.inverse(X_PC) @ gt.X_PO.matrix()
             K = np.array(info.K).reshape(3, 3)
             grey = cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_GRAYSCALE)
             assert grey is not None

@@ -276,3 +276,24 @@ def test_cli_checks_the_experiment(tmp_path: Path, capsys: pytest.CaptureFixture
     assert "a valid experiment" in capsys.readouterr().out
     assert cli_main(["sim", "ketchup", "--out", str(out), "--realism", "rough"]) == 2
     assert "unknown realism level 'rough'" in capsys.readouterr().err
+
+
+def test_a_slip_event_moves_the_held_object_20mm(tmp_path: Path) -> None:
+    from graspstate.services.sim.events import SlipEvent
+    from graspstate.services.sim.runner import run_to_recording
+
+    sc = scenarios.get("brush")
+    t_slip = sc.lift_from_s + 3.0
+    path = tmp_path / "slip.mcap"
+    run_to_recording("brush", path, SimConfig(duration_s=t_slip + 1.0, seed=2, camera=False,
+                                              slip=SlipEvent(t_s=t_slip)))
+    msgs = _read(path)
+    (run,) = msgs[m.RunTruth]
+    assert json.loads(run.events_json)[0]["kind"] == "slip"
+    t0 = msgs[m.SceneInit][0].stamp_ns
+    track = [((g.stamp_ns - t0) * 1e-9, g.X_PO.matrix()[:3, 3]) for g in msgs[m.GroundTruth]]
+    before = next(p for t, p in reversed(track) if t < t_slip)
+    steady = [p for t, p in track if t_slip - 1.0 < t < t_slip]
+    assert max(np.linalg.norm(p - before) for p in steady) < 1e-3  # held still before
+    after = [np.linalg.norm(p - before) for t, p in track if t_slip + 0.5 <= t <= t_slip + 0.6]
+    assert all(0.018 <= a <= 0.026 for a in after), after

@@ -69,6 +69,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "rotation vector (deg), applied to the true start pose; default: the "
                              "experiment's (ketchup: 20 mm up; pen: 5 mm, 8 deg; others: none)")
     parser.add_argument("--no-camera", action="store_true", help="no images (faster)")
+    parser.add_argument("--slip-at", type=_positive, default=None, metavar="S",
+                        help="at S seconds push the held object along gravity until it has "
+                             "slipped --slip-mm in the grasp (a disturbance the estimator is not "
+                             "told about)")
+    parser.add_argument("--slip-mm", type=_positive, default=20.0,
+                        help="how far the object slips (default 20 mm)")
 
 
 def _progress(done_s: float, total_s: float) -> None:
@@ -86,13 +92,16 @@ def run(args: argparse.Namespace) -> int:
     from graspstate.services.sim import scenarios
     from graspstate.services.sim.core import SimConfig, Simulation
     from graspstate.services.sim.driver import DriverConfig
+    from graspstate.services.sim.events import SlipEvent
     from graspstate.services.sim.experiment_checks import check_experiment
     from graspstate.services.sim.runner import TruthCollector, run_to_recording
 
+    slip = (None if args.slip_at is None
+            else SlipEvent(t_s=args.slip_at, distance_m=args.slip_mm * 1e-3))
     try:
         config = SimConfig(duration_s=args.duration, seed=args.seed, variant=args.variant,
                            realism=args.realism, camera=not args.no_camera,
-                           init_offset=args.init_offset,
+                           init_offset=args.init_offset, slip=slip,
                            driver=DriverConfig(joint_rate_hz=args.joint_rate,
                                                camera_rate_hz=args.camera_rate))
         config.check()

@@ -336,7 +336,8 @@ class RunTruth(Message, tag="RunTruth"):
     times ``camera_pose_error`` (``X_PC_reported = X_PC_true X_err``); images with exposure gain
     ``1 + a sin(2 pi t / T + phi)`` (``exposure_gain_wave``: a, T (s), phi (rad)), pixel noise
     ``pixel_noise`` (grey levels) and JPEG quality ``jpeg_quality``; ``appearance_json`` lists
-    what the scene carries that the models do not (object print, table texture, distractor).
+    what the scene carries that the models do not (object print, table texture, distractor);
+    ``events_json`` the disturbances injected (e.g. a slip of the object in the grasp).
     """
 
     scenario: str
@@ -362,6 +363,7 @@ class RunTruth(Message, tag="RunTruth"):
     pixel_noise: float
     jpeg_quality: int
     appearance_json: str = "{}"
+    events_json: str = "[]"
 
     def check(self) -> None:
         _int("variant", self.variant)

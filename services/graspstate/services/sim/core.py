@@ -31,6 +31,7 @@ from graspstate.common.messages import Message
 from graspstate.common.models.hand import DEFAULT_HAND_URDF, HandModel
 from graspstate.services.sim import driver as drv
 from graspstate.services.sim import realism as rl
+from graspstate.services.sim.events import SlipDriver, SlipEvent
 from graspstate.services.sim.render import CameraRenderer
 from graspstate.services.sim.scenarios import Scenario
 from graspstate.services.sim.scene import TIMESTEP_S, Scene, build_scene
@@ -71,9 +72,12 @@ class SimConfig:
     init_offset: tuple[float, float, float, float, float, float] | None = None
     hand_urdf: Path = DEFAULT_HAND_URDF
     namespace: str = "graspstate"
+    slip: SlipEvent | None = None  # a slip of the held object (graspstate.services.sim.events)
 
     def check(self) -> None:
         """Raise ValueError naming the first bad field."""
+        if self.slip is not None:
+            self.slip.check()
         if self.duration_s is not None and not (np.isfinite(self.duration_s)
                                                 and self.duration_s > 0.0):
             raise ValueError(f"duration {self.duration_s} s: expected > 0")
@@ -155,9 +159,11 @@ class Simulation:
             yield self.key(drv.KEY_SCENE), dv.scene_init(
                 START_NS, self.scenario.name, hand_model_id(self.config.hand_urdf),
                 self.scenario.object_name, self.initial_estimate(X_PO0))
+            events = [] if self.config.slip is None else [self.config.slip.describe()]
+            slip = None if self.config.slip is None else SlipDriver(self.config.slip)
             yield self.truth_key(drv.TRUTH_RUN), dv.run_truth(
                 START_NS, self.scenario.name, self.variant, self.config.seed,
-                np.asarray(sc.obj.mesh_vertices))
+                np.asarray(sc.obj.mesh_vertices), events)
             next_frame = 0
             for k in range(self.n_steps + 1):
                 self.step_index = k
@@ -181,6 +187,9 @@ class Simulation:
                     out += [(self.key(drv.KEY_INFO), info),
                             (self.key(drv.KEY_IMAGE), dv.image(stamp, rgb, t))]
                 sc.set_targets(d, self._target(t))
+                if slip is not None:
+                    p_PO = (frames.inverse(X_WP) @ sc.object_pose(d))[:3, 3]
+                    d.xfrc_applied[sc.object_body, :3] = slip.force_W(t, X_WP[:3, :3], p_PO)
                 mujoco.mj_step2(sc.model, d)
                 tau_true = sc.joint_torques(d)
                 if truth_due:

@@ -21,6 +21,7 @@ change the joint noise, and the same seed gives the same messages.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 
 import cv2
@@ -169,7 +170,7 @@ class Driver:
                            tau_true_Nm=np.asarray(tau_true_Nm, float).tolist())
 
     def run_truth(self, stamp_ns: int, scenario: str, variant: VariantDraw, seed: int,
-                  object_points_O: F64) -> RunTruth:
+                  object_points_O: F64, events: list[dict[str, object]]) -> RunTruth:
         """What this run's world and sensors are, against what the estimator is told."""
         r = self.realism
         names = self.joint_names
@@ -193,7 +194,7 @@ class Driver:
             camera_pose_error=Pose.from_matrix(r.X_CC_err),
             exposure_gain_wave=[float(v) for v in r.exposure_wave],
             pixel_noise=float(r.config.pixel_noise), jpeg_quality=r.config.jpeg_quality,
-            appearance_json=r.appearance_json())
+            appearance_json=r.appearance_json(), events_json=json.dumps(events))
 
 
 def truth(namespace: str, suffix: str) -> str:
