@@ -113,14 +113,34 @@ def test_reserved_and_unknown_modes_raise_clear_errors(gripper) -> None:
         Mode.parse("torque")
 
 
-def test_decimated_steps_hold_the_last_estimate(gripper) -> None:
+def test_steps_between_fusions_are_predicted_at_their_own_stamp(gripper) -> None:
     f = _filter(gripper, Mode.JOINTS, update_rate_hz=100.0)
-    ests = [f.step(_js(k * 1_000_000)) for k in range(1, 32)]  # 1 kHz for 30 ms
-    assert f.stats.fused == 4 and f.stats.held == 27  # at 1, 11, 21, 31 ms
-    first, held, later = ests[0], ests[1], ests[10]
-    assert first is not None and held is not None and later is not None
-    assert "held" in held.flags and held.X_PO == first.X_PO
-    assert held.stamp_ns == 2_000_000 and later.flags == []
+    ests = [f.step(_js(k * 1_000_000)) for k in range(1, 32)]  # 1 kHz for 30 ms, still hand
+    assert f.stats.fused == 4 and f.stats.predicted == 27  # fused at 1, 11, 21, 31 ms
+    first, between, later = ests[0], ests[1], ests[10]
+    assert first is not None and between is not None and later is not None
+    assert between.flags == ["predicted"] and between.stamp_ns == 2_000_000
+    assert later.flags == []
+    # Nothing moves, so the pose stays; the covariance grows by the process noise until the
+    # next fusion step shrinks it.
+    assert between.X_PO.p_m == pytest.approx(first.X_PO.p_m, abs=1e-12)
+    var = [np.trace(np.reshape(e.pose_covariance, (6, 6))[:3, :3]) for e in ests[:12] if e]
+    assert np.all(np.diff(var[:10]) > 0.0)  # 1..10 ms: growing
+    assert var[10] < var[9]  # fused at 11 ms
+
+
+def test_predicted_steps_follow_moving_fingers(gripper) -> None:
+    f = _filter(gripper, Mode.JOINTS, offset=(0.0, 0.0, 0.0), update_rate_hz=50.0)
+    ys = []
+    # Fingers 0.5 mm into the box, sliding +y at 0.1 m/s; joints at 1 kHz, fused at 50 Hz.
+    for k in range(1, 41):
+        s = 1e-4 * k
+        est = f.step(_js(1_000_000 * k, q=(BOX_HALF_M - 5e-4 + s, BOX_HALF_M - 5e-4 - s)))
+        assert est is not None
+        ys.append(est.X_PO.p_m[1])
+    # Between fusion steps too, the estimate moves with the fingers (not held back).
+    steps = np.diff(ys[21:40])
+    assert np.all(steps > 0.5e-4), steps
 
 
 def test_moving_fingers_carry_the_estimate(gripper) -> None:

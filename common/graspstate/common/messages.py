@@ -264,6 +264,9 @@ class FeatureSet(Message, tag="FeatureSet"):
             raise ValueError(f"field `sigma_px` is {self.sigma_px}, expected > 0")
 
 
+HEALTH_STATES = ("ok", "degraded", "lost")
+
+
 class GraspEstimate(Message, tag="GraspEstimate"):
     """The estimated grasp state: object pose ``X_PO``, the 6x6 covariance of its error
     ``(dp, dtheta)`` (m, rad; see frames), joint biases (rad) with their standard deviations, the
@@ -276,8 +279,17 @@ class GraspEstimate(Message, tag="GraspEstimate"):
     bias_std_rad: list[float]
     contacts: list[Contact] = []
     flags: list[str] = []
+    # Innovation consistency over the last second (graspstate.common.estimation.health):
+    # "ok" | "degraded" | "lost"; the summed NIS per degree of freedom (1 = consistent) and the
+    # value above which the state is "degraded".
+    health: str = "ok"
+    nis_ratio: float = 0.0
+    nis_bound: float = 0.0
 
     def check(self) -> None:
+        _choice("health", self.health, HEALTH_STATES)
+        _finite("nis_ratio", [self.nis_ratio])
+        _finite("nis_bound", [self.nis_bound])
         _length("pose_covariance", self.pose_covariance, 36)
         _finite("pose_covariance", self.pose_covariance)
         c = self.pose_covariance

@@ -283,6 +283,8 @@ class UpdateResult(NamedTuple):
     state: EkfState
     used: NDArray[np.bool_]  # (n,) contacts that passed the gate
     nis: F64  # (n,) normalised innovation squared per contact (before gating)
+    nis_fused: float = 0.0  # r^T S^-1 r over the fused rows (chi-square(rows) if consistent)
+    rows_fused: int = 0
 
 
 def _floor_eigenvalues(P: F64, floor: float) -> F64:
@@ -361,6 +363,7 @@ def update_with_info(prior: EkfState, cands: ContactsLike, config: EkfConfig, *,
         r_var = r_var[rows]
     # (3) gain K = P H^T S^-1 via a solve on the small symmetric S
     K = _spd_solve(S, PHt.T).T
+    nis_fused = float(r @ _spd_solve(S, r[:, None])[:, 0])
     # (4) correct: prior ⊕ K r (relative to the prior, also when iterating)
     delta = K @ r
     # (5) Joseph form, symmetrised, eigenvalue floor
@@ -371,7 +374,7 @@ def update_with_info(prior: EkfState, cands: ContactsLike, config: EkfConfig, *,
         # Never let a numerical failure into the state: drop this update.
         return UpdateResult(prior, np.zeros(n, dtype=bool), nis)
     P_new = _floor_eigenvalues(P_new, config.eig_floor)
-    return UpdateResult(apply_delta(prior, delta, P_new), used, nis)
+    return UpdateResult(apply_delta(prior, delta, P_new), used, nis, nis_fused, len(r))
 
 
 def update(prior: EkfState, cands: ContactsLike, config: EkfConfig, *,

@@ -8,11 +8,14 @@ in any joint order whose names match the hand. Output of :meth:`GraspEKF.step`: 
 the joint state was rejected: duplicate or out-of-order stamp, unknown joint names; counted in
 :attr:`GraspEKF.stats`, the state unchanged).
 
-One fusion step (at most every ``1 / update_rate_hz``; joint states in between publish the last
-posterior with the flag ``held``):
+Every joint state gives an estimate at its own stamp. A fusion step (at most every
+``1 / update_rate_hz``) predicts and updates; the joint states in between are predicted only
+(flag ``predicted``): the object moved by the contacts of the last fusion step (Eq. 7), the
+covariance grown by the process noise, so a consumer can tell an extrapolated estimate from a
+corrected one. A fusion step:
 
-1. ``q_dot = (q_k - q_j) / dt`` from the last fused measurement ``j`` (the bias is constant);
-2. candidates once, by GJK at ``(X_PO, q_k - b)`` of the last posterior: the fingers already at
+1. ``q_dot = (q_k - q_j) / dt`` from the previous joint state ``j`` (the bias is constant);
+2. candidates once, by GJK at ``(X_PO, q_k - b)`` of the current estimate: the fingers already at
    their new place, the object not yet moved;
 3. the mode's contacts: ``joints`` the touching ones (``d < touch_distance_m``, default 0: the
    penetrating ones; the update drives them to ``d = -contact_depth_m``), ``joints+torque``
@@ -44,7 +47,6 @@ import enum
 from collections import deque
 from dataclasses import dataclass
 
-import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
@@ -52,6 +54,7 @@ from graspstate.common import frames as fr
 from graspstate.common.estimation import ekf
 from graspstate.common.estimation.config import EkfConfig
 from graspstate.common.estimation.contacts import ContactCandidates, contacts_from_gjk
+from graspstate.common.estimation.health import HealthMonitor
 from graspstate.common.estimation.torque import finger_chains, infer_torque_contacts
 from graspstate.common.log import get_logger
 from graspstate.common.messages import GraspEstimate, JointState, Pose, SceneInit
@@ -112,7 +115,7 @@ class StepStats:
 
     accepted: int = 0
     fused: int = 0
-    held: int = 0
+    predicted: int = 0  # joint states between fusion steps: predicted only
     duplicate: int = 0
     out_of_order: int = 0
     bad_names: int = 0
@@ -144,11 +147,17 @@ class GraspEKF:
                                scene_init.X_PO_init.p_m)
         self._state: ekf.EkfState | None = None
         self._last_fused: StepInputs | None = None
+        self._last_inputs: StepInputs | None = None  # the previous accepted joint state
+        # What the last fusion step used: its contacts (drive the predictions in between) and
+        # their torque forces (reported with the predicted estimates).
+        self._drive: ContactCandidates | None = None
+        self._used: ContactCandidates | None = None
+        self._forces: F64 | None = None
         self._last_stamp: int | None = None
-        self._last_estimate: GraspEstimate | None = None
         # Time-ordered, front is the oldest; no entry older than newest - history_s.
         self._history: deque[HistoryEntry] = deque()
         self._seq = 0
+        self.health = HealthMonitor()
         self.stats = StepStats()
 
     # --- read access ------------------------------------------------------------------------
@@ -195,12 +204,12 @@ class GraspEKF:
             estimate = self._fuse(inputs, first=True)
         elif (self.mode is not Mode.RIGID and self._last_fused is not None
               and inputs.stamp_ns - self._last_fused.stamp_ns < self.config.update_period_ns):
-            self.stats.held += 1
-            estimate = self._held(inputs.stamp_ns)
+            self.stats.predicted += 1
+            estimate = self._predict_only(inputs)
         else:
             estimate = self._fuse(inputs, first=False)
+        self._last_inputs = inputs
         self._remember(inputs)
-        self._last_estimate = estimate
         return estimate
 
     def _inputs(self, js: JointState) -> StepInputs | None:
@@ -262,17 +271,18 @@ class GraspEKF:
         cfg = self.config
         cands = self.candidates(post, inputs.q_meas_rad)
         used, forces = self.select_contacts(cands, inputs.tau_Nm, flags)
+        pressing = np.asarray(used.distance_m) < -cfg.predict_min_penetration_m
+        pressed = used if pressing.all() else used.select(pressing)
+        chains = np.unique(self._chain[np.asarray(pressed.link_index)])
+        # One touching finger does not hold the object (it may slide): no drive then.
+        drive = pressed if len(chains) >= cfg.predict_min_chains else None
         if first:
             prior = post
         else:
-            assert self._last_fused is not None
-            dt = (inputs.stamp_ns - self._last_fused.stamp_ns) * 1e-9
-            q_dot = (inputs.q_meas_rad - self._last_fused.q_meas_rad) / dt
-            pressing = np.asarray(used.distance_m) < -cfg.predict_min_penetration_m
-            pressed = used if pressing.all() else used.select(pressing)
-            chains = np.unique(self._chain[np.asarray(pressed.link_index)])
-            # One touching finger does not hold the object (it may slide): no drive then.
-            drive = pressed if len(chains) >= cfg.predict_min_chains else None
+            last = self._last_inputs
+            assert last is not None
+            dt = (inputs.stamp_ns - last.stamp_ns) * 1e-9
+            q_dot = (inputs.q_meas_rad - last.q_meas_rad) / dt
             prior = ekf.predict(post, q_dot, dt, drive, cfg)
         # Linearised where the contacts were computed: the last posterior, at the new stamp.
         at = ekf.EkfState(prior.stamp_ns, post.X_PO, post.bias_rad, prior.P)
@@ -291,6 +301,10 @@ class GraspEKF:
             res = ekf.update_with_info(prior, self._pressed(again), cfg, at=res.state,
                                        sigma_m=sigma, gate_nis=gate)
         gated = int((~res.used).sum())
+        # A gated torque contact with a gap is a false inference set aside (by design); a gated
+        # penetration is a measurement the filter cannot explain.
+        self.health.add(inputs.stamp_ns, res.nis_fused, res.rows_fused,
+                        int((~res.used & seen).sum()), len(used.distance_m))
         if gated:
             self.stats.gated_contacts += gated
             flags.append("gated")
@@ -298,8 +312,20 @@ class GraspEKF:
             flags.append("no_contacts")
         self._state = res.state
         self._last_fused = inputs
+        self._drive, self._used, self._forces = drive, used, forces
         self.stats.fused += 1
         return self._estimate(inputs.stamp_ns, used, forces, flags)
+
+    def _predict_only(self, inputs: StepInputs) -> GraspEstimate:
+        """A joint state between fusion steps: the state moved by the last fusion step's contacts
+        over the time since the previous joint state, the covariance grown (flag
+        ``predicted``)."""
+        post, last = self._state, self._last_inputs
+        assert post is not None and last is not None
+        dt = (inputs.stamp_ns - last.stamp_ns) * 1e-9
+        q_dot = (inputs.q_meas_rad - last.q_meas_rad) / dt
+        self._state = ekf.predict(post, q_dot, dt, self._drive, self.config)
+        return self._estimate(inputs.stamp_ns, self._used, self._forces, ["predicted"])
 
     def _pressed(self, cands: ContactCandidates) -> ContactCandidates:
         """``cands`` as the update sees them: each link ``contact_depth_m`` deeper than at rest,
@@ -331,16 +357,10 @@ class GraspEKF:
         if used is not None and self.contact_messages and len(used.distance_m):
             contacts = used.to_messages(self.hand, forces)
         self._seq += 1
+        health = self.health.report(stamp_ns)
         return GraspEstimate(
             stamp_ns=stamp_ns, seq=self._seq, mode=self.mode.value,
             X_PO=Pose.from_matrix(st.X_PO),
             pose_covariance=st.P[:6, :6].ravel().tolist(), bias_rad=st.bias_rad.tolist(),
-            bias_std_rad=st.bias_std_rad.tolist(), contacts=contacts, flags=flags)
-
-    def _held(self, stamp_ns: int) -> GraspEstimate:
-        last = self._last_estimate
-        assert last is not None
-        self._seq += 1
-        flags = [f for f in last.flags if f != "initial"]
-        return msgspec.structs.replace(last, stamp_ns=stamp_ns, seq=self._seq,
-                                       flags=[*flags, "held"])
+            bias_std_rad=st.bias_std_rad.tolist(), contacts=contacts, flags=flags,
+            health=health.state.value, nis_ratio=health.nis_ratio, nis_bound=health.nis_bound)

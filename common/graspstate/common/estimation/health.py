@@ -1,0 +1,108 @@
+"""The estimate's health: are the measurements still what the filter expects?
+
+Each fusion step reports, per contact it fused, the normalised innovation squared (NIS) and the
+number of rows. :class:`HealthMonitor` keeps the last ``window_s`` seconds of them and compares
+their sum with the chi-square distribution of that many degrees of freedom (a consistent filter's
+summed NIS is chi-square(dof)):
+
+- ``ok``: the summed NIS is below the ``p_degraded`` quantile;
+- ``degraded``: above it (innovations larger than the covariance explains: a slip, a wrong
+  contact, a model error), or contacts were gated out in the window;
+- ``lost``: above ``lost_factor`` times that quantile, or no contact at all for ``window_s``
+  after the object had been touched (dropped, or the estimate has drifted off the fingers).
+
+A controller can act on it: trust the pose (ok), slow down or re-grasp (degraded), stop and
+re-localise (lost). ``nis_ratio`` is the summed NIS over its degrees of freedom (1 when
+consistent) and ``nis_bound`` the ratio at which ``degraded`` starts.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections import deque
+from dataclasses import dataclass
+from functools import lru_cache
+
+from scipy.stats import chi2
+
+
+class Health(enum.Enum):
+    OK = "ok"
+    DEGRADED = "degraded"
+    LOST = "lost"
+
+
+@dataclass(frozen=True, slots=True)
+class HealthConfig:
+    window_s: float = 1.0
+    p_degraded: float = 0.999  # chi-square quantile above which the window is inconsistent
+    lost_factor: float = 10.0
+
+    def __post_init__(self) -> None:
+        if not self.window_s > 0.0:
+            raise ValueError(f"HealthConfig.window_s is {self.window_s}, expected > 0")
+        if not 0.5 < self.p_degraded < 1.0:
+            raise ValueError(f"HealthConfig.p_degraded is {self.p_degraded}, expected in "
+                             "(0.5, 1)")
+        if not self.lost_factor > 1.0:
+            raise ValueError(f"HealthConfig.lost_factor is {self.lost_factor}, expected > 1")
+
+
+@dataclass(frozen=True, slots=True)
+class HealthReport:
+    state: Health
+    nis_ratio: float  # summed NIS / dof over the window (1 = consistent; 0 without updates)
+    nis_bound: float  # the ratio at which ``degraded`` starts
+    dof: int  # rows fused in the window
+
+
+@lru_cache(maxsize=4096)
+def _bound(dof: int, p: float) -> float:
+    return float(chi2.ppf(p, dof)) / dof
+
+
+class HealthMonitor:
+    """Sliding-window innovation statistics of one filter run (stamps in ns)."""
+
+    def __init__(self, config: HealthConfig | None = None) -> None:
+        self.config = config or HealthConfig()
+        self._window: deque[tuple[int, float, int, int]] = deque()  # stamp, nis, dof, gated
+        self._nis = 0.0
+        self._dof = 0
+        self._gated = 0
+        self._touched = False
+        self._last_contact_ns: int | None = None
+
+    def add(self, stamp_ns: int, nis_sum: float, dof: int, gated: int, contacts: int) -> None:
+        """One fusion step: the summed NIS of the fused contacts, their rows, the gated ones,
+        and how many contacts the step had (fused or not)."""
+        self._window.append((stamp_ns, nis_sum, dof, gated))
+        self._nis += nis_sum
+        self._dof += dof
+        self._gated += gated
+        if contacts:
+            self._touched = True
+            self._last_contact_ns = stamp_ns
+        horizon = stamp_ns - round(self.config.window_s * 1e9)
+        while self._window and self._window[0][0] <= horizon:
+            _, n, d, g = self._window.popleft()
+            self._nis -= n
+            self._dof -= d
+            self._gated -= g
+
+    def report(self, stamp_ns: int) -> HealthReport:
+        """The health at ``stamp_ns`` (the newest step's stamp or later)."""
+        cfg = self.config
+        dof = self._dof
+        ratio = max(self._nis, 0.0) / dof if dof else 0.0
+        bound = _bound(dof, cfg.p_degraded) if dof else 0.0
+        window_ns = round(cfg.window_s * 1e9)
+        untouched = (self._touched and self._last_contact_ns is not None
+                     and stamp_ns - self._last_contact_ns >= window_ns)
+        if untouched or (dof and ratio > cfg.lost_factor * bound):
+            state = Health.LOST
+        elif (dof and ratio > bound) or self._gated > 0:
+            state = Health.DEGRADED
+        else:
+            state = Health.OK
+        return HealthReport(state, ratio, bound, dof)
