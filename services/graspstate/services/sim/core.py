@@ -127,7 +127,7 @@ class Simulation:
         self._joint_div = round(1e9 / config.driver.joint_rate_hz / self._step_ns)
         self._truth_div = self._joint_div * max(
             1, round(config.driver.joint_rate_hz / config.driver.truth_rate_hz))
-        self._targets = scenario.target_table(self.scene.hand.joint_names)
+        self._targets = self.scenario.target_table(self.scene.hand.joint_names)
 
     @property
     def time_s(self) -> float:

@@ -52,7 +52,7 @@ class _Portrait:
         self.image: np.ndarray | None = None
 
     def __call__(self, sim: Simulation, key: str, msg: Message) -> None:
-        if self.image is not None or not key.endswith("sim/ground_truth"):
+        if self.image is not None or not key.endswith("/ground_truth"):
             return
         if sim.time_s < self.at_s:
             return

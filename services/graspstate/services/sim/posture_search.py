@@ -171,6 +171,11 @@ PEN_RADIUS_M = 0.0055
 BRUSH_HALF_WIDTH_M = 0.0125
 WATER_RADIUS_M = 0.0325
 TURN_RAD = {"brush": np.radians(25.0), "pen": np.radians(12.0)}
+# Pen: contacts 10 deg above the equator (the lowest that keeps the domes off the table at
+# the pick; higher ones squeeze the pen out of the grasp), 8 mm inside (both fingers
+# press even with the pen turned 15 deg on the table).
+PEN_ELEVATION_RAD = np.radians(10.0)
+GRASP_DEPTH_M = {"brush": 0.004, "pen": 0.008}
 
 
 def solve_all(hand: HandModel | None = None) -> dict[str, dict[str, float]]:
@@ -178,15 +183,16 @@ def solve_all(hand: HandModel | None = None) -> dict[str, dict[str, float]]:
     solver = PadSolver(hand or HandModel.from_urdf(DEFAULT_HAND_URDF))
     out: dict[str, dict[str, float]] = {}
     seed = pz.TRIPOD_SEED
-    for name, centre, half, elev in (("PEN", pz.PEN_CENTRE_P, PEN_RADIUS_M, np.radians(30.0)),
+    for name, centre, half, elev in (("PEN", pz.PEN_CENTRE_P, PEN_RADIUS_M, PEN_ELEVATION_RAD),
                                      ("BRUSH", pz.BRUSH_CENTRE_P, BRUSH_HALF_WIDTH_M, 0.0)):
         grip = bar_tripod(centre, half, elev)
+        depth = GRASP_DEPTH_M[name.lower()]
         out[f"{name}_PRE"] = solver.solve(grip, -0.010, seed)
-        out[f"{name}_GRASP"] = solver.solve(grip, 0.004, out[f"{name}_PRE"])
+        out[f"{name}_GRASP"] = solver.solve(grip, depth, out[f"{name}_PRE"])
         turn = TURN_RAD[name.lower()]
         for sign, tag in ((1.0, "POS"), (-1.0, "NEG")):
             out[f"{name}_TURN_{tag}"] = solver.solve(
-                _turned(grip, np.asarray(centre), sign * turn), 0.004, out[f"{name}_GRASP"])
+                _turned(grip, np.asarray(centre), sign * turn), depth, out[f"{name}_GRASP"])
     # Power grasps: the thumb's proximal link on the wrist side of a bottle standing against
     # the palm (axis along y_P, centre x, z from postures.py) and its distal link over the
     # bottle's wrist-side top quadrant, opposing the fingers.

@@ -35,17 +35,33 @@ def merge(*postures: Posture) -> dict[str, float]:
     return out
 
 
-# Side grasps (palm vertical). OPEN_SIDE: hand open, thumb turned towards the fingers. POWER:
-# closes beyond any object, the torque limits stop it. THUMB_HOOK: the thumb curled round the
-# wrist side of an object standing close to the palm (every thumb joint at its upper limit).
-OPEN_SIDE: Posture = {"thumb_cmc_rot": 0.8}
+# Side grasps (palm vertical). OPEN_SIDE: hand open, the thumb lying in the palm plane
+# (out of the way of a bottle at the palm). POWER (fingers only): closes beyond any object,
+# the torque limits stop it. RELAXED_RING: the ring finger curled a little, clear of a
+# tripod's object.
+OPEN_SIDE: Posture = {}
 POWER: Posture = posture(index=(0.0, 1.3, 1.5, 1.2), middle=(0.0, 1.3, 1.5, 1.2),
-                         ring=(0.0, 1.3, 1.5, 1.2), thumb=(1.3, 0.9, 0.8, 0.8))
-THUMB_HOOK: Posture = posture(thumb=(-0.1, 1.2, 1.4, 1.5))
+                         ring=(0.0, 1.3, 1.5, 1.2))
 RELAXED_RING: Posture = posture(ring=(0.0, 0.3, 0.5, 0.3))
 
+# Ketchup (hand-tuned in simulation, not by IK: the bottle is an oval 65 x 50 mm standing 12 mm
+# off the palm, its cap 30 mm across level with the thumb). PRE: the fingers half curled in front
+# of its +x side, not touching (the fingers then close to POWER). THUMB_BACK: the thumb swung
+# in front of the palm but bent back towards the wrist (clear of the cap however the bottle has
+# slid); THUMB_CAP: its metacarpal pressed on the cap's wrist side, the tip curled round it.
+KETCHUP_PRE: Posture = posture(index=(0.0, 0.6, 0.8, 0.2), middle=(0.0, 0.6, 0.8, 0.2),
+                               ring=(0.0, 0.6, 0.8, 0.2))
+THUMB_BACK: Posture = posture(thumb=(1.5, -0.5, 0.0, 0.0))
+THUMB_CAP: Posture = posture(thumb=(1.6, 0.0, 0.8, 0.8))
+
+# Power-grasp thumb, solved by posture_search: a bottle of radius 32.5 mm standing against the
+# palm, axis along y_P through x 33, z 47 mm (WATER_CENTRE_XZ_P); thumb proximal face at 150 deg
+# and the distal dome at 90 deg round it (from +x_P towards +z_P) at y -50 mm, 6 mm inside.
+THUMB_WRAP: Posture = posture(thumb=(1.475, -0.375, 1.001, 0.947))
+
 # Water: pads (normal (-0.95, 0, -0.3)) along x 105 -> 62 mm, z 68 -> 50 mm at y -26, 0, 26 mm:
-# they pull a bottle standing in front of the fingers towards the wrist.
+# they pull a bottle standing in front of the fingers towards the wrist (the finger geometry is
+# that of the earlier hand; only the thumb changed).
 WATER_PULL: tuple[Posture, ...] = (
     posture(index=(0.047, 0.754, 0.007, 0.953),
             middle=(0.000, 0.754, 0.007, 0.953),
@@ -79,32 +95,48 @@ SHAMPOO_PRE: Posture = posture(index=(0.027, 1.215, 0.351, 1.090),
 SHAMPOO_WRAP: Posture = posture(index=(0.070, 0.881, 1.717, 0.063),
                                 middle=(0.000, 0.880, 1.717, 0.063),
                                 ring=(-0.070, 0.881, 1.717, 0.063))
-# Tripods close to the palm: thumb pad on the +x face, index and middle pads on the -x face of
-# a bar whose axis runs along y_P at x 45, z 30 mm (brush handle 25 mm wide, pen 11 mm). PRE: 8
-# mm outside; GRASP: 5 mm (pen 4 mm) inside; TURN_POS/NEG: the grasp turned by +-30 deg about
-# z_P, thumb and fingers moving in opposite directions along the bar (the abduction limits stop
-# the real turn at about 17 deg).
-BRUSH_PRE: Posture = posture(index=(0.049, 1.570, 1.590, 1.387),
-                             middle=(0.000, 1.570, 1.590, 1.387),
-                             thumb=(1.162, 0.875, 0.009, 1.068))
-BRUSH_GRASP: Posture = posture(index=(0.050, 1.553, 1.717, 1.400),
-                               middle=(0.000, 1.553, 1.717, 1.400),
-                               thumb=(1.128, 0.688, 0.603, 0.785))
-BRUSH_TURN_POS: Posture = posture(index=(0.350, 1.443, 1.750, 1.400),
-                                  middle=(0.350, 1.570, 1.645, 1.400),
-                                  thumb=(1.190, 1.004, 0.009, 1.435))
-BRUSH_TURN_NEG: Posture = posture(index=(-0.350, 1.570, 1.642, 1.400),
-                                  middle=(-0.350, 1.449, 1.750, 1.400),
-                                  thumb=(1.072, 0.378, 1.400, -0.176))
-PEN_PRE: Posture = posture(index=(0.049, 1.570, 1.645, 1.400),
-                           middle=(0.000, 1.570, 1.646, 1.400),
-                           thumb=(1.145, 0.898, 0.037, 1.113))
-PEN_GRASP: Posture = posture(index=(0.053, 1.457, 1.750, 1.400),
-                             middle=(0.000, 1.456, 1.750, 1.400),
-                             thumb=(1.109, 0.569, 0.978, 0.527))
-PEN_TURN_POS: Posture = posture(index=(0.350, 1.351, 1.750, 1.400),
-                                middle=(0.350, 1.554, 1.716, 1.400),
-                                thumb=(1.168, 1.003, 0.028, 1.500))
-PEN_TURN_NEG: Posture = posture(index=(-0.350, 1.561, 1.709, 1.400),
-                                middle=(-0.350, 1.357, 1.750, 1.400),
-                                thumb=(1.071, 0.458, 1.400, -0.200))
+
+# Fingertip tripods, solved by posture_search (bar_tripod): the thumb dome on the -x side, the
+# index and middle domes on the +x side of a bar along y_P, index 12 mm towards -y and middle 12
+# mm towards +y of the centre. PRE: 10 mm outside; GRASP: 4 mm inside; TURN_POS/NEG: the grasp
+# turned about z_P through the centre (brush +-25 deg, pen +-12 deg): the index and middle pads
+# move in x in opposite directions, the thumb in y against them.
+# Pen (radius 5.5 mm) at PEN_CENTRE_P (x 82, y -14, z 78 mm), contacts 10 deg above its equator
+# (towards the palm: the lowest that keeps the fingertip domes off the table), GRASP and
+# TURN_POS/NEG 8 mm inside (not 4), so that both fingers press on a pen lying turned.
+PEN_PRE: Posture = posture(index=(0.043, 0.938, 0.030, 0.153),
+                           middle=(-0.033, 0.938, 0.030, 0.152),
+                           thumb=(2.024, 0.055, 1.044, -0.270))
+PEN_GRASP: Posture = posture(index=(0.037, 0.992, 0.285, 0.314),
+                             middle=(-0.046, 0.993, 0.284, 0.313),
+                             thumb=(2.005, 0.652, 0.072, -0.049))
+PEN_TURN_POS: Posture = posture(index=(0.083, 1.009, 0.211, 0.260),
+                                middle=(-0.010, 0.975, 0.369, 0.368),
+                                thumb=(1.986, 0.695, 0.005, -0.062))
+PEN_TURN_NEG: Posture = posture(index=(-0.003, 0.976, 0.365, 0.373),
+                                middle=(-0.088, 1.010, 0.208, 0.251),
+                                thumb=(2.024, 0.675, 0.005, -0.005))
+# Brush handle (25 mm across the grip) at BRUSH_CENTRE_P (x 72, y -14, z 78 mm), flat faces.
+BRUSH_PRE: Posture = posture(index=(0.043, 0.983, 0.030, 0.199),
+                             middle=(-0.034, 0.983, 0.030, 0.198),
+                             thumb=(1.997, -0.313, 1.170, 0.190))
+BRUSH_GRASP: Posture = posture(index=(0.038, 1.080, 0.108, 0.234),
+                               middle=(-0.045, 1.080, 0.107, 0.232),
+                               thumb=(1.997, -0.012, 1.001, -0.125))
+BRUSH_TURN_POS: Posture = posture(index=(0.234, 1.076, 0.030, 0.224),
+                                  middle=(0.140, 1.023, 0.337, 0.389),
+                                  thumb=(1.895, 0.017, 1.069, -0.270))
+# BRUSH_TURN_NEG: solved for completeness; brush() does not use it (turning past the grasp the
+# other way drops the brush).
+BRUSH_TURN_NEG: Posture = posture(index=(-0.156, 1.024, 0.324, 0.383),
+                                  middle=(-0.234, 1.070, 0.030, 0.222),
+                                  thumb=(2.092, 0.089, 0.803, -0.164))
+
+# ----- object placements the IK postures were solved for (P, m) and the IK seeds ------------
+PEN_CENTRE_P = (0.082, -0.014, 0.078)
+BRUSH_CENTRE_P = (0.072, -0.014, 0.078)
+WATER_CENTRE_XZ_P = (0.033, 0.047)
+THUMB_WRAP_Y_P = -0.050
+TRIPOD_SEED: Posture = posture(index=(-0.03, 1.0, 0.5, 0.3), middle=(-0.12, 1.1, 0.4, 0.3),
+                               thumb=(1.95, 0.3, 0.3, 0.0))
+THUMB_WRAP_SEED: Posture = posture(thumb=(1.3, 0.6, 0.5, 0.5))

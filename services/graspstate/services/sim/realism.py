@@ -25,14 +25,18 @@ recordings exactly.
 
 Conventions: SI units, radians; W is the world (z up), P the palm, O the object, C the camera
 (OpenCV axes). The object mismatch maps a model point ``x`` (in O) to the simulated point
-``diag(s) x + d(x)``, ``d_i(x) = A sin(k_i . x + phi_i)``: smooth (wavelengths 8-16 cm), the same
-map for collision pieces, visual parts and tag positions, so the simulated object is one rigid
-body whose frame O is the truth the recording reports. ``A`` is capped at a tenth of the object's
-smallest half-extent (a pen does not bulge by 2 mm).
+``diag(s) x + w(x) d(x)``, ``d_i(x) = A sin(k_i . x + phi_i)``: smooth (wavelengths 8-16 cm), the
+same map for collision pieces, visual parts and tag positions, so the simulated object is one
+rigid body whose frame O is the truth the recording reports. ``A`` is capped at a tenth of the
+object's smallest half-extent (a pen does not bulge by 2 mm). ``w`` fades the shape error out
+towards the face the object stands on (``with_base``: the lowest ``BASE_FADE_M`` along the
+world's vertical at the start), so a bottle keeps a flat base and stands as its model does; the
+scene then sets the simulated object down where the model's lowest point was.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -47,6 +51,7 @@ F64 = NDArray[np.float64]
 _WAVELENGTH_M = (0.08, 0.16)
 _EXPOSURE_PERIOD_S = (4.0, 12.0)
 _SHAPE_CAP = 0.1  # the amplitude is at most this share of the smallest half-extent
+BASE_FADE_M = 0.015  # the shape error grows from 0 at the base to full over this height
 
 
 @dataclass(frozen=True)
@@ -149,6 +154,24 @@ class RealismDraw:
     X_CC_err: F64  # (4, 4): reported camera pose in the true camera frame
     exposure_wave: tuple[float, float, float]  # amplitude, period (s), phase (rad)
     appearance: dict[str, Any] = field(default_factory=dict)  # filled by the scene builder
+    # The base the shape error fades out towards: unit "up" in O and the base's height along it
+    # (m); None: no fade (see with_base).
+    base_up_O: F64 | None = None
+    base_height_m: float = 0.0
+
+    def with_base(self, R_WO: F64, points_O: F64) -> RealismDraw:
+        """This draw with the shape error faded out at the object's lowest points along the
+        world's vertical (``R_WO`` the object's start orientation, ``points_O`` its vertices)."""
+        up_O = np.asarray(R_WO, float).T @ np.array([0.0, 0.0, 1.0])
+        height = float(np.min(np.asarray(points_O, float) @ up_O))
+        return dataclasses.replace(self, base_up_O=up_O, base_height_m=height)
+
+    def _shape(self, x: F64) -> F64:
+        d = self.shape_amplitude_m * np.sin(x @ self.shape_waves_per_m.T + self.shape_phases_rad)
+        if self.base_up_O is not None:
+            a = np.clip((x @ self.base_up_O - self.base_height_m) / BASE_FADE_M, 0.0, 1.0)
+            d = d * (a * a * (3.0 - 2.0 * a))[:, None]
+        return d
 
     @property
     def encoder_step_rad(self) -> float:
@@ -158,8 +181,7 @@ class RealismDraw:
     def deform(self, points_O: F64) -> F64:
         """Model points (n, 3) in O -> the simulated object's points (n, 3) in O."""
         x = np.asarray(points_O, float)
-        d = self.shape_amplitude_m * np.sin(x @ self.shape_waves_per_m.T + self.shape_phases_rad)
-        return x * self.object_scale + d
+        return x * self.object_scale + self._shape(x)
 
     def deform_pose(self, X_OT: F64) -> F64:
         """A frame on the object surface (tag) carried along: its origin mapped, axes kept."""
@@ -185,7 +207,7 @@ class RealismDraw:
     def shape_rms_m(self, points_O: F64) -> float:
         """RMS of the shape error (without the scale) over ``points_O`` (n, 3)."""
         x = np.asarray(points_O, float)
-        d = self.shape_amplitude_m * np.sin(x @ self.shape_waves_per_m.T + self.shape_phases_rad)
+        d = self._shape(x)
         return float(np.sqrt(np.mean(np.sum(d * d, axis=1)))) if len(x) else 0.0
 
     def appearance_json(self) -> str:

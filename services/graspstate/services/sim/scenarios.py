@@ -12,13 +12,15 @@ inner face. Two palm orientations are used:
 - ``SIDE``: palm vertical facing +y_W, fingers along +x_W, thumb up (bottles standing on the table);
 - ``DOWN``: palm facing the table, fingers along +x_W, thumb towards +y_W (objects lying on it).
 
-The project hand's thumb cannot oppose the fingertips away from the palm (its pad reaches the
-finger pads only in a fist, 1-2 cm below the palm), so the "fingertip" grasps of the brush and the
-pen are tripods of the thumb, index and middle distal links close to the palm, and the pen is
-picked from two small blocks (the fingers curl under it) rather than from the bare table.
+The project hand's thumb opposes the index and middle fingertips 6-7 cm out from the palm (its
+CMC joint lifts it out of the palm plane in front of the fingers), so the brush and the pen are
+held in true fingertip tripods (thumb, index and middle distal links only), the pen picked from
+the bare table; the bottles are held in power grasps against the palm.
 
 Phases used by the tests: ``held_from_s`` (the object is held from then on), ``lift_from_s`` (the
-arm starts lifting), and scenario-specific windows in ``windows``.
+arm starts lifting), and scenario-specific windows in ``windows``; ``motion_window`` names the
+window holding the experiment's in-hand (or on-table) motion. Every time of a run is in these
+fields and the keyframes, so a time warp of the keyframes can be applied to them too.
 """
 
 from __future__ import annotations
@@ -77,6 +79,7 @@ class Scenario:
     windows: Mapping[str, tuple[float, float]] = field(default_factory=dict)
     object_friction: float | None = None
     supports: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...] = ()
+    motion_window: str | None = None  # the entry of ``windows`` with the experiment's motion
 
     def scene_spec(self, hand_urdf: Path) -> SceneSpec:
         """The scene at the start of the run."""
@@ -139,8 +142,6 @@ def _offset_up_in_P(R_WP: F64, up_m: float) -> tuple[float, float, float, float,
 PALM_HALF_THICK_M = 0.0125  # the palm's inner face is at z_P = this
 SIDE_CAMERA = CameraSpec(pos_W=(0.15, 0.38, 0.37), target_W=(0.04, 0.05, 0.15))
 DOWN_CAMERA = CameraSpec(pos_W=(0.16, -0.36, 0.36), target_W=(0.04, 0.0, 0.09))
-# A bar (brush handle, pen) held by the tripod postures: axis along y_P, centre in P (m).
-TRIPOD_CENTRE_P = (0.045, -0.012, 0.030)
 # O of a bar lying along y_P with its x_O across the tripod: x_O = x_P, y_O = -z_P, z_O = y_P.
 R_P_BAR = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
@@ -154,31 +155,37 @@ def ketchup() -> Scenario:
     their torque limit, the bottle tilts in the hand; the arm lifts it. The initial estimate is
     20 mm too high (along the world vertical)."""
     X_WP = frames.pose(R_SIDE, [0.0, 0.0, 0.13])
-    # 10 mm from the palm: the closing fingers pull the top in while the base stays -> tilt.
-    X_WO = frames.pose(np.eye(3), [0.04, PALM_HALF_THICK_M + 0.0255 + 0.010, 0.095])
-    keys = (_kf(0.0, pz.OPEN_SIDE), _kf(1.0, pz.OPEN_SIDE), _kf(3.0, pz.POWER), _kf(4.0, pz.POWER),
-            _kf(6.5, pz.POWER, 0.06), _kf(20.0, pz.POWER, 0.06))
+    # 12 mm from the palm: the closing fingers pull the top in while the base stays -> tilt.
+    # 3.5 mm above the table: the simulated bottle (scale, shape error) may reach below its base.
+    X_WO = frames.pose(np.eye(3), [0.04, PALM_HALF_THICK_M + 0.025 + 0.012, 0.095 + 0.0035])
+    # Fingers first (the thumb swung in front of the palm but bent back, clear of the cap), then
+    # the thumb presses on the cap's wrist side.
+    pre = pz.KETCHUP_PRE
+    closed = pz.merge(pz.POWER, pz.THUMB_BACK)
+    held = pz.merge(pz.POWER, pz.THUMB_CAP)
+    keys = (_kf(0.0, pre), _kf(1.0, pre), _kf(2.5, closed), _kf(3.3, held), _kf(4.0, held),
+            _kf(6.5, held, 0.06), _kf(20.0, held, 0.06))
     return Scenario("ketchup", "ketchup", ketchup.__doc__ or "", X_WP, X_WO, keys, SIDE_CAMERA,
-                    held_from_s=3.0, lift_from_s=4.0, torque_scale=0.3,
+                    held_from_s=4.0, lift_from_s=4.0, torque_scale=0.3, object_friction=1.0,
                     init_offset_P=_offset_up_in_P(R_SIDE, 0.020), windows={"grasp": (0.0, 4.0)})
 
 
 def water() -> Scenario:
-    """Exp. III: a water bottle standing in front of the fingers is pulled 4 cm along the table by
-    the fingertips (the palm stays put), then grasped with fingers and thumb and lifted. Its body
-    is transparent: the cap, the label and the tags are what a camera sees."""
+    """Exp. III: a water bottle standing in front of the fingers is pushed 4 cm along the table
+    towards the palm by the fingertips (the palm stays put, the thumb lies in the palm plane out
+    of the way), then taken in a power grasp (palm, fingers, thumb) and lifted. Its body is
+    transparent: the cap, the label and the tags are what a camera sees."""
     X_WP = frames.pose(R_SIDE, [0.0, 0.0, 0.065])
     X_WO = frames.pose(np.eye(3), [0.0777, 0.061, 0.105])
-    start = pz.merge(pz.THUMB_HOOK, pz.WATER_PULL[0])
-    keys = [_kf(0.0, pz.THUMB_HOOK), _kf(0.5, pz.THUMB_HOOK), _kf(2.0, start), _kf(2.5, start)]
+    keys = [_kf(0.0, {}), _kf(0.5, {}), _kf(2.0, pz.WATER_PULL[0]), _kf(2.5, pz.WATER_PULL[0])]
     for k, pull in enumerate(pz.WATER_PULL[1:], start=1):
-        keys.append(_kf(2.5 + 0.8 * k, pz.merge(pz.THUMB_HOOK, pull)))
-    wrap = pz.merge(pz.THUMB_HOOK, pz.WATER_WRAP)
+        keys.append(_kf(2.5 + 0.8 * k, pull))
+    wrap = pz.merge(pz.THUMB_WRAP, pz.WATER_WRAP)
     keys += [_kf(7.0, keys[-1].posture), _kf(8.5, wrap), _kf(9.5, wrap), _kf(12.0, wrap, 0.08),
              _kf(20.0, wrap, 0.08)]
     return Scenario("water", "water", water.__doc__ or "", X_WP, X_WO, tuple(keys), SIDE_CAMERA,
                     held_from_s=8.5, lift_from_s=9.5, torque_scale=0.3,
-                    windows={"push": (1.5, 7.0)})
+                    windows={"push": (1.5, 7.0)}, motion_window="push")
 
 
 def shampoo() -> Scenario:
@@ -190,39 +197,48 @@ def shampoo() -> Scenario:
     # Turned 15 deg about the vertical, which keeps its tag clear of the index fingertip.
     X_WO = frames.pose(frames.matrix_from_rpy([0.0, 0.0, np.radians(15.0)]),
                        [0.03, PALM_HALF_THICK_M + 0.02 + 0.01, 0.09])
-    pre, wrap = pz.merge(pz.THUMB_HOOK, pz.SHAMPOO_PRE), pz.merge(pz.THUMB_HOOK, pz.SHAMPOO_WRAP)
-    keys = (_kf(0.0, pz.THUMB_HOOK), _kf(0.5, pz.THUMB_HOOK), _kf(2.0, pre), _kf(4.0, wrap),
+    pre = pz.merge(pz.OPEN_SIDE, pz.SHAMPOO_PRE)
+    wrap = pz.merge(pz.THUMB_WRAP, pz.SHAMPOO_WRAP)
+    keys = (_kf(0.0, pz.OPEN_SIDE), _kf(0.5, pz.OPEN_SIDE), _kf(2.0, pre), _kf(4.0, wrap),
             _kf(5.0, wrap), _kf(7.5, wrap, 0.08), _kf(20.0, wrap, 0.08))
     return Scenario("shampoo", "shampoo", shampoo.__doc__ or "", X_WP, X_WO, keys, SIDE_CAMERA,
                     held_from_s=4.0, lift_from_s=5.0, torque_scale=0.4)
 
 
 def brush() -> Scenario:
-    """Exp. II: a brush standing on its head is taken in a tripod of thumb, index and middle
-    fingertips, lifted, then turned in the hand by the fingers (thumb and fingers moving in
-    opposite directions, the contacts rolling), one way and then the other."""
-    X_WP = frames.pose(R_SIDE, [0.0, 0.0, 0.133])
+    """Exp. II: a brush standing on its head is taken in a fingertip tripod (thumb, index and
+    middle distal links), lifted, then turned in the hand by the fingers (thumb and fingers
+    moving in opposite directions, the contacts rolling), one way and back."""
     # Handle in the tripod 40 mm above O (O is the centre of the 210 mm brush, head down).
-    c = np.asarray(TRIPOD_CENTRE_P)
+    c = np.asarray(pz.BRUSH_CENTRE_P)
+    X_WP = frames.pose(R_SIDE, [0.0, 0.0, 0.105 + c[1] + 0.040])
     X_WO = X_WP @ frames.pose(R_P_BAR, c + np.array([0.0, 0.040, 0.0]))
-    open_, pre = pz.merge(pz.OPEN_SIDE, pz.RELAXED_RING), pz.merge(pz.BRUSH_PRE, pz.RELAXED_RING)
+    pre = pz.merge(pz.BRUSH_PRE, pz.RELAXED_RING)  # round the handle, not touching
     held = pz.merge(pz.BRUSH_GRASP, pz.RELAXED_RING)
     turn_pos = pz.merge(pz.BRUSH_TURN_POS, pz.RELAXED_RING)
-    turn_neg = pz.merge(pz.BRUSH_TURN_NEG, pz.RELAXED_RING)
-    keys = (_kf(0.0, open_), _kf(0.5, open_), _kf(2.0, pre), _kf(3.0, held), _kf(4.0, held),
-            _kf(6.0, held, 0.05), _kf(7.0, held, 0.05), _kf(10.0, turn_pos, 0.05),
-            _kf(11.0, turn_pos, 0.05), _kf(15.0, turn_neg, 0.05), _kf(20.0, turn_neg, 0.05))
+    # One way (BRUSH_TURN_POS, ~25-35 deg measured) and back to the grasp: turning on past the
+    # grasp the other way (BRUSH_TURN_NEG) drops the brush in most variants.
+    keys = (_kf(0.0, pre), _kf(0.5, pre), _kf(2.0, held), _kf(3.0, held), _kf(5.0, held, 0.05),
+            _kf(7.0, held, 0.05), _kf(10.0, turn_pos, 0.05), _kf(11.0, turn_pos, 0.05),
+            _kf(14.0, held, 0.05), _kf(20.0, held, 0.05))
     return Scenario("brush", "brush", brush.__doc__ or "", X_WP, X_WO, keys, SIDE_CAMERA,
-                    held_from_s=3.0, lift_from_s=4.0, torque_scale=0.3,
-                    windows={"turn": (7.0, 20.0)})
+                    held_from_s=2.0, lift_from_s=3.0, torque_scale=0.3,
+                    windows={"turn": (7.0, 14.0)}, motion_window="turn")
+
+
+# A rubber-gripped pen against the fingertip pads (the contacts take the larger of the two
+# frictions): holds the 20 g pen pinched 10 deg above its equator.
+PEN_FRICTION = 1.2
 
 
 def pen() -> Scenario:
-    """Exp. V: a pen lying across two small blocks on the table (so the fingers can reach round
-    it) is taken in a fingertip tripod, lifted, and turned twice back and forth by the fingers.
-    Its initial estimate is set by hand: 5 mm and 8 deg off (flat, roughly aligned)."""
-    X_WP = frames.pose(R_DOWN, [0.0, 0.0, 0.09])
-    X_WO = X_WP @ frames.pose(R_P_BAR, np.asarray(TRIPOD_CENTRE_P))
+    """Exp. V: a pen lying on the bare table is taken in a fingertip tripod (thumb, index and
+    middle distal links, touching it 10 deg above its equator so that the fingertips clear the
+    table), lifted, and turned twice back and forth by the fingers. Its initial estimate is set
+    by hand: 5 mm and 8 deg off (flat, roughly aligned)."""
+    c = np.asarray(pz.PEN_CENTRE_P)
+    X_WP = frames.pose(R_DOWN, [0.0, 0.0, 0.0055 + c[2]])  # the pen's axis 5.5 mm above the table
+    X_WO = X_WP @ frames.pose(R_P_BAR, c)
     held = pz.merge(pz.PEN_GRASP, pz.RELAXED_RING)
     turn_pos = pz.merge(pz.PEN_TURN_POS, pz.RELAXED_RING)
     turn_neg = pz.merge(pz.PEN_TURN_NEG, pz.RELAXED_RING)
@@ -231,14 +247,11 @@ def pen() -> Scenario:
             _kf(6.0, held, 0.04),
             _kf(8.0, turn_pos, 0.04), _kf(10.0, turn_neg, 0.04), _kf(12.0, turn_pos, 0.04),
             _kf(14.0, turn_neg, 0.04), _kf(15.5, held, 0.04), _kf(20.0, held, 0.04))
-    # Two blocks under the pen's ends (the pen runs along y_W), their tops at its lowest point.
-    top = float(X_WO[2, 3]) - 0.0055
-    x, y = float(X_WO[0, 3]), float(X_WO[1, 3])
-    blocks = tuple(((0.012, 0.01, 0.5 * top), (x, y + dy, 0.5 * top)) for dy in (-0.062, 0.062))
     return Scenario("pen", "pen", pen.__doc__ or "", X_WP, X_WO, keys, DOWN_CAMERA,
                     held_from_s=2.0, lift_from_s=3.0, torque_scale=0.3,
+                    object_friction=PEN_FRICTION,
                     init_offset_P=(0.004, 0.003, 0.0, 0.0, 0.0, float(np.radians(8.0))),
-                    windows={"turn": (6.0, 15.5)}, supports=blocks)
+                    windows={"turn": (6.0, 15.5)}, motion_window="turn")
 
 
 SCENARIOS = {"ketchup": ketchup, "brush": brush, "water": water, "shampoo": shampoo, "pen": pen}

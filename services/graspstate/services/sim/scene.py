@@ -25,6 +25,7 @@ World frame W: z up, the table top at z = 0.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -326,7 +327,17 @@ def build_scene(scene: SceneSpec, realism: rl.RealismConfig | None = None,
     obj = ObjectModel.load(scene.object_name)
     cfg = realism or rl.LEVELS["none"]
     half_extent = 0.5 * float(np.min(np.ptp(np.asarray(obj.mesh_vertices), axis=0)))
-    draw = rl.draw(cfg, realism_rng or np.random.default_rng(0), hand.nq, half_extent)
+    model_points = np.asarray(obj.mesh_vertices, float)
+    draw = rl.draw(cfg, realism_rng or np.random.default_rng(0), hand.nq,
+                   half_extent).with_base(scene.X_WO[:3, :3], model_points)
+    # Set the simulated object down where the model's lowest point was (a scaled object would
+    # start inside the table or above it).
+    up_O = scene.X_WO[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+    lift = float(np.min(model_points @ up_O) - np.min(draw.deform(model_points) @ up_O))
+    if lift != 0.0:
+        X_WO = scene.X_WO.copy()
+        X_WO[2, 3] += lift
+        scene = dataclasses.replace(scene, X_WO=X_WO)
     spec = mujoco.MjSpec.from_file(str(scene.hand_urdf))
     spec.modelname = f"graspstate_{scene.object_name}"
     _add_hand(spec, hand, scene.torque_scale)
