@@ -149,6 +149,13 @@ class EkfConfig:
     # velocities unexplained (|A xi - J q_dot| / |J q_dot|): squeezing fingers move no object.
     predict_max_residual: float = 0.5
 
+    # The contact noise figures above hold for updates this far apart (s). An update dt after
+    # the previous one uses them times sqrt(period / dt) (dt capped at the period), so the
+    # information a constraint brings per second does not grow with the fusion rate: a contact
+    # seen at 200 Hz is not eight times as certain as at 25 Hz. None: the figures per update,
+    # whatever the rate (the paper's form).
+    contact_noise_period_s: float | None = 0.04
+
     # --- stepping ----------------------------------------------------------------------------
     update_rate_hz: float | None = 25.0  # fusion rate (Hz); None = every joint state
     history_s: float = 2.0  # how long state snapshots are kept for rollback (s)
@@ -175,6 +182,9 @@ class EkfConfig:
                              "expected >= 1")
         if self.iterations < 1:
             raise ValueError(f"EkfConfig.iterations is {self.iterations}, expected >= 1")
+        if self.contact_noise_period_s is not None and not self.contact_noise_period_s > 0.0:
+            raise ValueError(f"EkfConfig.contact_noise_period_s is "
+                             f"{self.contact_noise_period_s}, expected > 0 or None")
         if self.update_rate_hz is not None and not self.update_rate_hz > 0.0:
             raise ValueError(f"EkfConfig.update_rate_hz is {self.update_rate_hz}, expected > 0")
         if not isinstance(self.measurement, MeasurementModel):

@@ -316,14 +316,17 @@ def apply_delta(state: EkfState, delta: ArrayLike, P: ArrayLike) -> EkfState:
 
 def update_with_info(prior: EkfState, cands: ContactsLike, config: EkfConfig, *,
                      at: EkfState | None = None, sigma_m: ArrayLike | None = None,
-                     gate_nis: ArrayLike | None = None) -> UpdateResult:
+                     gate_nis: ArrayLike | None = None,
+                     noise_scale: float = 1.0) -> UpdateResult:
     """Contact update (Eq. 9-19) of ``prior``; ``cands`` were computed at the iterate ``at``.
 
     ``at`` None: a plain EKF update (``cands`` computed at ``prior``). Otherwise one IEKF iteration:
     ``delta = K (z - h(at) - H (prior ⊖ at))`` applied to ``prior``, with ``H`` and ``K`` at ``at``
     and the covariance from ``prior``. ``sigma_m`` (n,): the measurement standard deviation of
     each contact (m; default ``config.sigma_contact_m`` for all); ``gate_nis`` (n,): each
-    contact's gate (default ``config.gate_nis``). The stamp is the prior's.
+    contact's gate (default ``config.gate_nis``); ``noise_scale`` multiplies every standard
+    deviation, the tangential ones too (see ``EkfConfig.contact_noise_period_s``). The stamp is
+    the prior's.
     """
     n = len(cands.distance_m)
     if n == 0:
@@ -339,11 +342,11 @@ def update_with_info(prior: EkfState, cands: ContactsLike, config: EkfConfig, *,
     sig = (np.full(n, config.sigma_contact_m) if sigma_m is None
            else np.asarray(sigma_m, dtype=float))
     if k == 1:
-        r_var = sig**2  # (rows,)
+        r_var = (noise_scale * sig)**2  # (rows,)
     else:  # rows normal, tangent, tangent per contact
         r_var = np.empty((n, 3))
-        r_var[:, 0] = sig
-        r_var[:, 1:] = np.maximum(sig, config.sigma_tangent_m)[:, None]
+        r_var[:, 0] = noise_scale * sig
+        r_var[:, 1:] = noise_scale * np.maximum(sig, config.sigma_tangent_m)[:, None]
         r_var = np.square(r_var, out=r_var).reshape(-1)
     PHt = P @ H.T
     S = H @ PHt

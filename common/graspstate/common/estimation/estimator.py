@@ -290,8 +290,9 @@ class GraspEKF:
         seen = np.asarray(used.distance_m) < cfg.touch_distance_m
         sigma = np.where(seen, cfg.sigma_contact_m, cfg.sigma_torque_contact_m)
         gate = np.where(seen, cfg.gate_nis, cfg.torque_gate_nis)
+        scale = self._noise_scale(inputs.stamp_ns, first)
         res = ekf.update_with_info(prior, self._pressed(used), cfg, at=at, sigma_m=sigma,
-                                   gate_nis=gate)
+                                   gate_nis=gate, noise_scale=scale)
         for _ in range(cfg.iterations - 1):
             if not res.used.any():
                 break
@@ -299,7 +300,7 @@ class GraspEKF:
             if again is None:
                 break
             res = ekf.update_with_info(prior, self._pressed(again), cfg, at=res.state,
-                                       sigma_m=sigma, gate_nis=gate)
+                                       sigma_m=sigma, gate_nis=gate, noise_scale=scale)
         gated = int((~res.used).sum())
         # A gated torque contact with a gap is a false inference set aside (by design); a gated
         # penetration is a measurement the filter cannot explain.
@@ -315,6 +316,15 @@ class GraspEKF:
         self._drive, self._used, self._forces = drive, used, forces
         self.stats.fused += 1
         return self._estimate(inputs.stamp_ns, used, forces, flags)
+
+    def _noise_scale(self, stamp_ns: int, first: bool) -> float:
+        """Factor on the contact noise of an update at ``stamp_ns``: ``sqrt(period / dt)`` with
+        ``dt`` the time since the last update, capped at the period (1 for the first)."""
+        period = self.config.contact_noise_period_s
+        if period is None or first or self._last_fused is None:
+            return 1.0
+        dt = (stamp_ns - self._last_fused.stamp_ns) * 1e-9
+        return float(np.sqrt(period / min(max(dt, 1e-6), period)))
 
     def _predict_only(self, inputs: StepInputs) -> GraspEstimate:
         """A joint state between fusion steps: the state moved by the last fusion step's contacts
