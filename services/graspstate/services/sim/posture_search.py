@@ -201,6 +201,11 @@ def solve_all(hand: HandModel | None = None) -> dict[str, dict[str, float]]:
     thumb = cylinder_wrap((wx, wz), WATER_RADIUS_M, (("thumb_proximal", np.radians(150.0), y),
                                                      ("thumb_distal", np.radians(90.0), y)))
     out["THUMB_WRAP"] = solver.solve(thumb, 0.006, pz.THUMB_WRAP_SEED)
+    # The same contacts for the water bottle as water() grasps it (further out from the wrist).
+    thumb = cylinder_wrap(pz.WATER_GRASP_CENTRE_XZ_P, WATER_RADIUS_M,
+                          (("thumb_proximal", np.radians(150.0), y),
+                           ("thumb_distal", np.radians(90.0), y)))
+    out["THUMB_WATER"] = solver.solve(thumb, 0.006, pz.THUMB_WRAP_SEED)
     return out
 
 

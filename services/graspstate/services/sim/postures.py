@@ -82,11 +82,17 @@ WATER_PULL: tuple[Posture, ...] = (
             middle=(0.000, 0.510, 1.600, 0.000),
             ring=(-0.041, 0.510, 1.600, 0.000)),
 )
-# Water: pads 40 deg past the far side of the pulled bottle (centre x 25, z 48 mm, radius 33
-# mm), 6 mm inside.
-WATER_WRAP: Posture = posture(index=(0.062, 1.055, 1.178, 0.037),
-                              middle=(0.000, 1.055, 1.178, 0.037),
-                              ring=(-0.062, 1.055, 1.178, 0.037))
+# Water grasp (tuned in simulation, not by IK): the pull stops halfway between WATER_PULL[2]
+# and [3] (the bottle some 45 mm out from the wrist end, clear of the thumb's swing); the
+# fingers let go back to WATER_RELEASE (= WATER_PULL[1]) while the thumb swings in bent back
+# (THUMB_BACK) and the arm brings the palm WATER_PALM_APPROACH_M (along +z_P) onto the bottle;
+# then the fingers close to POWER and the thumb wraps (THUMB_WATER).
+WATER_PULL_STOP = 2.5  # index into WATER_PULL (fractions blend two postures)
+WATER_RELEASE: Posture = WATER_PULL[1]
+WATER_PALM_APPROACH_M = 0.024
+# THUMB_WATER, solved by posture_search like THUMB_WRAP but for the bottle against the palm at
+# x 45, z 45 mm (WATER_GRASP_CENTRE_XZ_P).
+THUMB_WATER: Posture = posture(thumb=(1.472, -0.077, 0.738, 1.032))
 # Shampoo: pads 50 deg round the far side of its section (centre x 30, z 42 mm, half axes 32
 # and 20 mm): 12 mm outside (PRE) and 12 mm inside (WRAP).
 SHAMPOO_PRE: Posture = posture(index=(0.027, 1.215, 0.351, 1.090),
@@ -136,6 +142,7 @@ BRUSH_TURN_NEG: Posture = posture(index=(-0.156, 1.024, 0.324, 0.383),
 PEN_CENTRE_P = (0.082, -0.014, 0.078)
 BRUSH_CENTRE_P = (0.072, -0.014, 0.078)
 WATER_CENTRE_XZ_P = (0.033, 0.047)
+WATER_GRASP_CENTRE_XZ_P = (0.045, 0.045)
 THUMB_WRAP_Y_P = -0.050
 TRIPOD_SEED: Posture = posture(index=(-0.03, 1.0, 0.5, 0.3), middle=(-0.12, 1.1, 0.4, 0.3),
                                thumb=(1.95, 0.3, 0.3, 0.0))

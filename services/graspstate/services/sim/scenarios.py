@@ -171,21 +171,40 @@ def ketchup() -> Scenario:
 
 
 def water() -> Scenario:
-    """Exp. III: a water bottle standing in front of the fingers is pushed 4 cm along the table
-    towards the palm by the fingertips (the palm stays put, the thumb lies in the palm plane out
-    of the way), then taken in a power grasp (palm, fingers, thumb) and lifted. Its body is
-    transparent: the cap, the label and the tags are what a camera sees."""
+    """Exp. III: a water bottle standing in front of the fingers is pulled some 35 mm along the
+    table towards the wrist by the fingertips (the palm stays put, the thumb lies in the palm
+    plane out of the way); then the fingers let go, the thumb swings in front of the palm (bent
+    back, clear of the bottle), the arm brings the palm onto the bottle, and the bottle is taken
+    in a power grasp (palm, fingers, thumb) and lifted. Its body is transparent: the cap, the
+    label and the tags are what a camera sees."""
     X_WP = frames.pose(R_SIDE, [0.0, 0.0, 0.065])
     X_WO = frames.pose(np.eye(3), [0.0777, 0.061, 0.105])
-    keys = [_kf(0.0, {}), _kf(0.5, {}), _kf(2.0, pz.WATER_PULL[0]), _kf(2.5, pz.WATER_PULL[0])]
-    for k, pull in enumerate(pz.WATER_PULL[1:], start=1):
-        keys.append(_kf(2.5 + 0.8 * k, pull))
-    wrap = pz.merge(pz.THUMB_WRAP, pz.WATER_WRAP)
-    keys += [_kf(7.0, keys[-1].posture), _kf(8.5, wrap), _kf(9.5, wrap), _kf(12.0, wrap, 0.08),
-             _kf(20.0, wrap, 0.08)]
+    pulls = list(pz.WATER_PULL[:int(pz.WATER_PULL_STOP) + 1])
+    frac = pz.WATER_PULL_STOP - int(pz.WATER_PULL_STOP)
+    if frac > 0.0:
+        a, b = pz.WATER_PULL[int(pz.WATER_PULL_STOP)], pz.WATER_PULL[int(pz.WATER_PULL_STOP) + 1]
+        pulls.append({n: (1.0 - frac) * a.get(n, 0.0) + frac * b.get(n, 0.0)
+                      for n in set(a) | set(b)})
+    keys = [_kf(0.0, {}), _kf(0.5, {}), _kf(2.0, pulls[0]), _kf(2.5, pulls[0])]
+    t = 2.5
+    for pull in pulls[1:]:
+        t += 0.8 * min(1.0, frac) if pull is pulls[-1] and frac > 0.0 else 0.8
+        keys.append(_kf(t, pull))
+    pull_end_s = t
+    approach = (0.0, pz.WATER_PALM_APPROACH_M, 0.0)  # +z_P is +y_W for the SIDE palm
+    lifted = (0.0, pz.WATER_PALM_APPROACH_M, 0.08)
+    swung = pz.merge(pulls[-1], pz.THUMB_BACK)
+    let_go = pz.merge(pz.WATER_RELEASE, pz.THUMB_BACK)
+    closed = pz.merge(pz.POWER, pz.THUMB_BACK)
+    held = pz.merge(pz.POWER, pz.THUMB_WATER)
+    t = pull_end_s
+    keys += [Keyframe(t + 0.5, swung), Keyframe(t + 1.0, let_go),
+             Keyframe(t + 2.5, let_go, approach), Keyframe(t + 3.5, closed, approach),
+             Keyframe(t + 4.3, held, approach), Keyframe(t + 5.0, held, approach),
+             Keyframe(t + 7.5, held, lifted), Keyframe(20.0, held, lifted)]
     return Scenario("water", "water", water.__doc__ or "", X_WP, X_WO, tuple(keys), SIDE_CAMERA,
-                    held_from_s=8.5, lift_from_s=9.5, torque_scale=0.3,
-                    windows={"push": (1.5, 7.0)}, motion_window="push")
+                    held_from_s=t + 4.5, lift_from_s=t + 5.0, torque_scale=0.3,
+                    windows={"push": (2.0, pull_end_s)}, motion_window="push")
 
 
 def shampoo() -> Scenario:
