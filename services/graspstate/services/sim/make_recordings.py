@@ -8,7 +8,8 @@ nicer viewpoint). Deterministic: the same code gives the same messages and pixel
 
 ``... --set tuning|reporting --out DIR [--no-camera] [--jobs J]`` simulates every run of that set
 (``recordings/sets.yaml``) for every experiment into ``DIR/<scenario>_v<K>_s<seed>.mcap``, checks
-each with the experiment's checks and writes ``DIR/set.json`` (run, valid, problems).
+each with the experiment's checks and writes ``DIR/set.json`` (run, valid, problems) and
+``DIR/valid.txt`` (the paths of the valid runs, one per line).
 """
 
 from __future__ import annotations
@@ -141,6 +142,9 @@ def make_set(set_name: str, out_dir: Path, names: list[str], camera: bool, jobs:
     with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
         results = list(pool.map(_simulate_run, work))
     (out_dir / "set.json").write_text(json.dumps(results, indent=1) + "\n")
+    # For `graspstate eval $(cat DIR/valid.txt) ...`: the runs that are valid experiments.
+    (out_dir / "valid.txt").write_text("".join(f"{out_dir / r['file']}\n" for r in results
+                                               if r["valid"]))
     for r in results:
         state = "valid" if r["valid"] else "INVALID: " + "; ".join(map(str, r["problems"]))
         _LOG.info("%s: %s", r["file"], state)

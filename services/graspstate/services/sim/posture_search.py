@@ -170,12 +170,12 @@ def cylinder_wrap(centre_xz: tuple[float, float], radius_m: float,
 PEN_RADIUS_M = 0.0055
 BRUSH_HALF_WIDTH_M = 0.0125
 WATER_RADIUS_M = 0.0325
-TURN_RAD = {"brush": np.radians(25.0), "pen": np.radians(12.0)}
+TURN_RAD = {"brush": np.radians(25.0), "pen": np.radians(20.0)}
 # Pen: contacts 10 deg above the equator (the lowest that keeps the domes off the table at
-# the pick; higher ones squeeze the pen out of the grasp), 8 mm inside (both fingers
-# press even with the pen turned 15 deg on the table).
+# the pick; higher ones squeeze the pen out of the grasp), 12 mm inside (both fingers
+# press even with the pen placed 10 mm off and turned 15 deg on the table).
 PEN_ELEVATION_RAD = np.radians(10.0)
-GRASP_DEPTH_M = {"brush": 0.004, "pen": 0.008}
+GRASP_DEPTH_M = {"brush": 0.004, "pen": 0.012}
 
 
 def solve_all(hand: HandModel | None = None) -> dict[str, dict[str, float]]:

@@ -105,42 +105,47 @@ SHAMPOO_WRAP: Posture = posture(index=(0.070, 0.881, 1.717, 0.063),
 # Fingertip tripods, solved by posture_search (bar_tripod): the thumb dome on the -x side, the
 # index and middle domes on the +x side of a bar along y_P, index 12 mm towards -y and middle 12
 # mm towards +y of the centre. PRE: 10 mm outside; GRASP: 4 mm inside; TURN_POS/NEG: the grasp
-# turned about z_P through the centre (brush +-25 deg, pen +-12 deg): the index and middle pads
+# turned about z_P through the centre (brush +-25 deg, pen +-20 deg): the index and middle pads
 # move in x in opposite directions, the thumb in y against them.
 # Pen (radius 5.5 mm) at PEN_CENTRE_P (x 82, y -14, z 78 mm), contacts 10 deg above its equator
 # (towards the palm: the lowest that keeps the fingertip domes off the table), GRASP and
-# TURN_POS/NEG 8 mm inside (not 4), so that both fingers press on a pen lying turned.
+# TURN_POS/NEG 12 mm inside (not 4), so that all three pads press on a pen lying up to 10 mm off
+# and turned; the pads of TURN_POS/NEG fall short of their points (the fingers' reach).
 PEN_PRE: Posture = posture(index=(0.043, 0.938, 0.030, 0.153),
                            middle=(-0.033, 0.938, 0.030, 0.152),
                            thumb=(2.024, 0.055, 1.044, -0.270))
-PEN_GRASP: Posture = posture(index=(0.037, 0.992, 0.285, 0.314),
-                             middle=(-0.046, 0.993, 0.284, 0.313),
-                             thumb=(2.005, 0.652, 0.072, -0.049))
-PEN_TURN_POS: Posture = posture(index=(0.083, 1.009, 0.211, 0.260),
-                                middle=(-0.010, 0.975, 0.369, 0.368),
-                                thumb=(1.986, 0.695, 0.005, -0.062))
-PEN_TURN_NEG: Posture = posture(index=(-0.003, 0.976, 0.365, 0.373),
-                                middle=(-0.088, 1.010, 0.208, 0.251),
-                                thumb=(2.024, 0.675, 0.005, -0.005))
-# Brush handle (25 mm across the grip) at BRUSH_CENTRE_P (x 72, y -14, z 78 mm), flat faces.
-BRUSH_PRE: Posture = posture(index=(0.043, 0.983, 0.030, 0.199),
-                             middle=(-0.034, 0.983, 0.030, 0.198),
-                             thumb=(1.997, -0.313, 1.170, 0.190))
-BRUSH_GRASP: Posture = posture(index=(0.038, 1.080, 0.108, 0.234),
-                               middle=(-0.045, 1.080, 0.107, 0.232),
-                               thumb=(1.997, -0.012, 1.001, -0.125))
-BRUSH_TURN_POS: Posture = posture(index=(0.234, 1.076, 0.030, 0.224),
-                                  middle=(0.140, 1.023, 0.337, 0.389),
-                                  thumb=(1.895, 0.017, 1.069, -0.270))
+PEN_GRASP: Posture = posture(index=(0.035, 1.002, 0.355, 0.344),
+                             middle=(-0.050, 1.002, 0.354, 0.343),
+                             thumb=(2.001, 0.686, 0.041, -0.033))
+PEN_TURN_POS: Posture = posture(index=(0.090, 1.017, 0.251, 0.271),
+                                middle=(-0.027, 0.998, 0.452, 0.406),
+                                thumb=(1.987, 0.720, 0.001, -0.083))
+PEN_TURN_NEG: Posture = posture(index=(0.002, 0.998, 0.453, 0.407),
+                                middle=(-0.099, 1.019, 0.246, 0.267),
+                                thumb=(2.016, 0.699, 0.002, -0.002))
+# Brush handle (25 mm across the grip) at BRUSH_CENTRE_P (x 60, y -14, z 78 mm), flat faces: at
+# x 72 the fingers were nearly straight (PIP 0.1 rad), at x 60 they curl (PIP ~0.5 rad), so that
+# the middle phalanges clear the handle's palm-side corners and the pads still reach it with the
+# handle placed up to 10 mm off (the thumb's MCP is at its limit: the pads land within 1.5 mm of
+# their points in GRASP, 3 mm in PRE and TURN_POS).
+BRUSH_PRE: Posture = posture(index=(0.038, 1.062, 0.118, 0.176),
+                             middle=(-0.043, 1.073, 0.090, 0.194),
+                             thumb=(1.997, -0.528, 1.170, 0.578))
+BRUSH_GRASP: Posture = posture(index=(0.030, 1.019, 0.485, 0.387),
+                               middle=(-0.059, 1.024, 0.464, 0.421),
+                               thumb=(1.997, -0.279, 1.170, 0.129))
+BRUSH_TURN_POS: Posture = posture(index=(0.294, 1.007, 0.414, 0.349),
+                                  middle=(0.213, 1.053, 0.555, 0.468),
+                                  thumb=(1.893, -0.234, 1.170, 0.097))
 # BRUSH_TURN_NEG: solved for completeness; brush() does not use it (turning past the grasp the
 # other way drops the brush).
-BRUSH_TURN_NEG: Posture = posture(index=(-0.156, 1.024, 0.324, 0.383),
-                                  middle=(-0.234, 1.070, 0.030, 0.222),
-                                  thumb=(2.092, 0.089, 0.803, -0.164))
+BRUSH_TURN_NEG: Posture = posture(index=(-0.254, 1.044, 0.567, 0.429),
+                                  middle=(-0.310, 1.012, 0.379, 0.371),
+                                  thumb=(2.092, -0.225, 1.076, 0.093))
 
 # ----- object placements the IK postures were solved for (P, m) and the IK seeds ------------
 PEN_CENTRE_P = (0.082, -0.014, 0.078)
-BRUSH_CENTRE_P = (0.072, -0.014, 0.078)
+BRUSH_CENTRE_P = (0.060, -0.014, 0.078)
 WATER_CENTRE_XZ_P = (0.033, 0.047)
 WATER_GRASP_CENTRE_XZ_P = (0.045, 0.045)
 THUMB_WRAP_Y_P = -0.050

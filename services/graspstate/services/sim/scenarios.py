@@ -235,7 +235,7 @@ def brush() -> Scenario:
     pre = pz.merge(pz.BRUSH_PRE, pz.RELAXED_RING)  # round the handle, not touching
     held = pz.merge(pz.BRUSH_GRASP, pz.RELAXED_RING)
     turn_pos = pz.merge(pz.BRUSH_TURN_POS, pz.RELAXED_RING)
-    # One way (BRUSH_TURN_POS, ~25-35 deg measured) and back to the grasp: turning on past the
+    # One way (BRUSH_TURN_POS, ~30-40 deg measured) and back to the grasp: turning on past the
     # grasp the other way (BRUSH_TURN_NEG) drops the brush in most variants.
     keys = (_kf(0.0, pre), _kf(0.5, pre), _kf(2.0, held), _kf(3.0, held), _kf(5.0, held, 0.05),
             _kf(7.0, held, 0.05), _kf(10.0, turn_pos, 0.05), _kf(11.0, turn_pos, 0.05),
@@ -246,8 +246,9 @@ def brush() -> Scenario:
 
 
 # A rubber-gripped pen against the fingertip pads (the contacts take the larger of the two
-# frictions): holds the 20 g pen pinched 10 deg above its equator.
-PEN_FRICTION = 1.2
+# frictions): holds the 20 g pen pinched 10 deg above its equator, also while it rolls between
+# the pads in the turns (1.2 drops it in some variants).
+PEN_FRICTION = 1.6
 
 
 def pen() -> Scenario:
@@ -262,15 +263,17 @@ def pen() -> Scenario:
     turn_pos = pz.merge(pz.PEN_TURN_POS, pz.RELAXED_RING)
     turn_neg = pz.merge(pz.PEN_TURN_NEG, pz.RELAXED_RING)
     pre = pz.merge(pz.PEN_PRE, pz.RELAXED_RING)  # the fingers start round the pen, not touching
+    # Twice back and forth (+-20 deg commanded, ~+-8-15 deg measured): 3 s a full swing, half
+    # that for the half swings out of and back into the grasp.
     keys = (_kf(0.0, pre), _kf(0.5, pre), _kf(2.0, held), _kf(3.0, held), _kf(5.0, held, 0.04),
             _kf(6.0, held, 0.04),
-            _kf(8.0, turn_pos, 0.04), _kf(10.0, turn_neg, 0.04), _kf(12.0, turn_pos, 0.04),
-            _kf(14.0, turn_neg, 0.04), _kf(15.5, held, 0.04), _kf(20.0, held, 0.04))
+            _kf(7.5, turn_pos, 0.04), _kf(10.5, turn_neg, 0.04), _kf(13.5, turn_pos, 0.04),
+            _kf(16.5, turn_neg, 0.04), _kf(18.0, held, 0.04), _kf(20.0, held, 0.04))
     return Scenario("pen", "pen", pen.__doc__ or "", X_WP, X_WO, keys, DOWN_CAMERA,
                     held_from_s=2.0, lift_from_s=3.0, torque_scale=0.3,
                     object_friction=PEN_FRICTION,
                     init_offset_P=(0.004, 0.003, 0.0, 0.0, 0.0, float(np.radians(8.0))),
-                    windows={"turn": (6.0, 15.5)}, motion_window="turn")
+                    windows={"turn": (6.0, 18.0)}, motion_window="turn")
 
 
 SCENARIOS = {"ketchup": ketchup, "brush": brush, "water": water, "shampoo": shampoo, "pen": pen}
