@@ -1,12 +1,13 @@
 """What each realism knob costs the estimator: ``none`` against ``LEVEL:KNOB`` on the same runs.
 
 ``python -m graspstate.services.sim.knob_costs --out DIR [--level paper] [--set reporting]
-[--jobs J]`` simulates every experiment for each run of the set (no camera: the joint modes do
-not read images) at realism ``none``, at ``LEVEL`` and at ``LEVEL:KNOB`` for each knob that
-reaches the joint measurements, evaluates the joint modes, and prints one line per knob: the
-median over runs of the terminal position and rotation error (mm, deg) and its change from
-``none``. The camera-side knobs (extrinsics, image, appearance) do not enter the joint modes;
-the vision issue measures them. Results also go to ``DIR/knob_costs.json``.
+[--runs N] [--only NAME...] [--jobs J]`` simulates every experiment for each run of the set
+(no camera: the joint modes do not read images) at realism ``none``, at ``LEVEL`` and at
+``LEVEL:KNOB`` for each knob that reaches the joint measurements, evaluates the joint modes from
+the recording's initial estimate, and prints one line per level: the median over runs of the
+terminal position and rotation error (mm, deg) and its change from ``none``. The camera-side
+knobs (extrinsics, image, appearance) do not enter the joint modes; the vision issue measures
+them. Results also go to ``DIR/knob_costs.json``.
 """
 
 from __future__ import annotations
@@ -46,12 +47,13 @@ def _one(job: tuple[str, RunSpec, str, Path]) -> dict[str, Any]:
                         for r in res.results}}
 
 
-def measure(out_dir: Path, level: str, set_name: str, jobs: int) -> list[dict[str, Any]]:
+def measure(out_dir: Path, level: str, set_name: str, jobs: int, names: list[str],
+            max_runs: int | None = None) -> list[dict[str, Any]]:
     """Simulate and evaluate every (experiment, run, level) of the comparison."""
-    runs = load_sets(SETS_FILE)[set_name].runs
+    runs = load_sets(SETS_FILE)[set_name].runs[:max_runs]
     levels = ["none", level, *(f"{level}:{k}" for k in JOINT_KNOBS)]
     out_dir.mkdir(parents=True, exist_ok=True)
-    work = [(n, r, lv, out_dir) for lv in levels for r in runs for n in scenarios.SCENARIO_NAMES]
+    work = [(n, r, lv, out_dir) for lv in levels for r in runs for n in names]
     with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
         return list(pool.map(_one, work))
 
@@ -81,9 +83,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--level", default="paper", help="realism level (default paper)")
     parser.add_argument("--set", default="reporting", help="run set (default reporting)")
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--only", nargs="+", choices=scenarios.SCENARIO_NAMES,
+                        default=list(scenarios.SCENARIO_NAMES), help="experiments to use")
+    parser.add_argument("--runs", type=int, default=None, help="the set's first N runs only")
     args = parser.parse_args(argv)
     setup_logging()
-    rows = measure(args.out, args.level, args.set, args.jobs)
+    rows = measure(args.out, args.level, args.set, args.jobs, args.only, args.runs)
     (args.out / "knob_costs.json").write_text(json.dumps(rows, indent=1) + "\n")
     n = len({(r["scenario"], r["variant"]) for r in rows})
     print(f"median terminal error over {n} runs (set {args.set}), change from realism none:")
