@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from graspstate.common import frames
-from graspstate.common.messages import CameraInfo, GroundTruth, Image
+from graspstate.common.messages import CameraInfo, GroundTruth, Image, RunTruth
 from graspstate.common.models.objects import ObjectModel
 from graspstate.common.recording import RecordingReader
 from graspstate.common.vision import _libapriltag as capi
@@ -322,15 +322,18 @@ def test_pnp_recovers_an_exact_pose() -> None:
 # ---------------------------------------------------------------------------------------------
 
 @pytest.fixture(scope="module")
-def ketchup_frames() -> list[tuple[np.ndarray, CameraInfo, GroundTruth]]:
-    """(grey image, camera info, ground truth at the nearest stamp) of 50 ketchup frames."""
+def ketchup_frames() -> tuple[list[tuple[np.ndarray, CameraInfo, GroundTruth]], RunTruth]:
+    """(grey image, camera info, ground truth at the nearest stamp) of 50 ketchup frames, and the
+    run's truth (where the simulated tags and the camera really are)."""
     path = REPO / "recordings" / "ketchup.mcap"
     if not path.exists():
         pytest.fail(f"{path} is missing: run `make recordings`")
     images, infos, truth = [], {}, []
     with RecordingReader(path) as reader:
-        for m in reader.messages(keys=["camera/image", "camera/info", "ground_truth"]):
-            if isinstance(m.message, Image):
+        for m in reader.messages(keys=["camera/image", "camera/info", "ground_truth", "run"]):
+            if isinstance(m.message, RunTruth):
+                run = m.message
+            elif isinstance(m.message, Image):
                 images.append(m.message)
             elif isinstance(m.message, CameraInfo):
                 infos[m.message.stamp_ns] = m.message
@@ -344,20 +347,29 @@ def ketchup_frames() -> list[tuple[np.ndarray, CameraInfo, GroundTruth]]:
         assert grey is not None
         out.append((grey, infos[img.stamp_ns], gt))
     assert len(out) >= 45 and out[0][0].shape == (480, 640)
-    return out
+    return out, run
 
 
 def test_sim_frames_corners_and_pnp_match_the_true_pose(
-        detector: AprilTagDetector, ketchup_frames: list) -> None:
-    tags = {t.tag_id: t for t in ObjectModel.load("ketchup").tags}
+        detector: AprilTagDetector, ketchup_frames: tuple[list, RunTruth]) -> None:
+    # Against the simulated world, not the models: the true camera pose (CameraInfo carries the
+    # calibrated one) and the simulated tags (the object differs from its model, realism paper).
+    images, run = ketchup_frames
+    model_tags = ObjectModel.load("ketchup").tags
+    tags = {t.tag_id: t for t in model_tags}
+    true_X_OT = {t.tag_id: X.matrix() for t, X in zip(model_tags, run.tag_X_OT, strict=True)}
+    X_err_inv = frames.inverse(run.camera_pose_error.matrix())
     corner_err, pos_err_mm, rot_err_deg = [], [], []
-    for grey, info, gt in ketchup_frames:
-        X_CO = frames.inverse(info.X_PC.matrix()) @ gt.X_PO.matrix()
+    for grey, info, gt in images:
+        X_CO = frames.inverse(info.X_PC.matrix() @ X_err_inv) @ gt.X_PO.matrix()
         K = np.array(info.K).reshape(3, 3)
         for d in detector.detect(grey):
             assert d.tag_id in tags and d.hamming == 0
-            # The detection order is the printed tag's, and so is the model's corners_O.
-            corners_O = tags[d.tag_id].corners_O
+            # The detection order is the printed tag's, and so is the model's corners_O; the
+            # simulated tag sits at true_X_OT instead of the model's X_OT.
+            tag = tags[d.tag_id]
+            corners_T = frames.transform_points(frames.inverse(tag.X_OT), tag.corners_O)
+            corners_O = frames.transform_points(true_X_OT[d.tag_id], corners_T)
             p_C = frames.transform_points(X_CO, corners_O)
             uv = (p_C @ K.T)[:, :2] / p_C[:, 2:]
             corner_err.append(np.median(np.linalg.norm(d.corners_px - uv, axis=1)))

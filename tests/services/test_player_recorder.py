@@ -294,7 +294,7 @@ def test_a_killed_recorder_leaves_its_flushed_chunks_readable(tmp_path: Path) ->
     port = free_port()
     out = tmp_path / "out.mcap"
     args = ["service", "recorder", str(out), "--listen", endpoint(port), "--chunk-size",
-            str(chunk)]
+            str(chunk), "--with-ground-truth"]
     with GraspstateProcess(args, tmp_path) as recorder, \
             session_on(connect=[endpoint(port)]) as session:
         wait_for_service(session, "recorder", recorder)

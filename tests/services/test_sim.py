@@ -200,8 +200,11 @@ def _tag_detections(run: Run, obj: ObjectModel, every: int = 1) -> tuple[int, in
             assert grey is not None
             seen = {d.tag_id: d.corners_px for d in detector.detect(grey)}
             facing = found = False
-            for tag in obj.tags:
-                X_CT = X_CO @ tag.X_OT
+            for tag, X_OT_sim in zip(obj.tags, run.run.tag_X_OT, strict=True):
+                # The simulated tag (the object differs from its model): the same square,
+                # placed at X_OT_sim instead of the model's X_OT.
+                X_OT = X_OT_sim.matrix()
+                X_CT = X_CO @ X_OT
                 to_tag = X_CT[:3, 3] / np.linalg.norm(X_CT[:3, 3])
                 # Facing: the printed face (normal -z_T) within 60 deg of the line of sight.
                 if -X_CT[:3, 2] @ -to_tag < np.cos(np.radians(60.0)):
@@ -210,7 +213,8 @@ def _tag_detections(run: Run, obj: ObjectModel, every: int = 1) -> tuple[int, in
                 if tag.tag_id not in seen:
                     continue
                 found = True
-                p_C = frames.transform_points(X_CO, tag.corners_O)
+                corners_T = frames.transform_points(frames.inverse(tag.X_OT), tag.corners_O)
+                p_C = frames.transform_points(X_CT, corners_T)
                 uv = (p_C @ K.T)[:, :2] / p_C[:, 2:]
                 # libapriltag's order is the model's (corners_O) for the printed tag; a turned
                 # texture turns it (test_tag_texture_is_not_turned checks there is none).

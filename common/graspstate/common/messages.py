@@ -337,7 +337,8 @@ class RunTruth(Message, tag="RunTruth"):
     ``1 + a sin(2 pi t / T + phi)`` (``exposure_gain_wave``: a, T (s), phi (rad)), pixel noise
     ``pixel_noise`` (grey levels) and JPEG quality ``jpeg_quality``; ``appearance_json`` lists
     what the scene carries that the models do not (object print, table texture, distractor);
-    ``events_json`` the disturbances injected (e.g. a slip of the object in the grasp).
+    ``events_json`` the disturbances injected (e.g. a slip of the object in the grasp);
+    ``tag_X_OT`` where the simulated object's tags really are (in O, the model's tag order).
     """
 
     scenario: str
@@ -364,6 +365,7 @@ class RunTruth(Message, tag="RunTruth"):
     jpeg_quality: int
     appearance_json: str = "{}"
     events_json: str = "[]"
+    tag_X_OT: list[Pose] = []  # the simulated tags' poses in O (model order), after the mismatch
 
     def check(self) -> None:
         _int("variant", self.variant)

@@ -34,7 +34,7 @@ from graspstate.services.sim import realism as rl
 from graspstate.services.sim.events import SlipDriver, SlipEvent
 from graspstate.services.sim.render import CameraRenderer
 from graspstate.services.sim.scenarios import Scenario
-from graspstate.services.sim.scene import TIMESTEP_S, Scene, build_scene
+from graspstate.services.sim.scene import TIMESTEP_S, Scene, build_scene, simulated_tag_pose
 from graspstate.services.sim.variants import VariantDraw, apply_variant, draw_variant
 
 F64 = NDArray[np.float64]
@@ -163,7 +163,8 @@ class Simulation:
             slip = None if self.config.slip is None else SlipDriver(self.config.slip)
             yield self.truth_key(drv.TRUTH_RUN), dv.run_truth(
                 START_NS, self.scenario.name, self.variant, self.config.seed,
-                np.asarray(sc.obj.mesh_vertices), events)
+                np.asarray(sc.obj.mesh_vertices), events,
+                [simulated_tag_pose(sc.obj, t, sc.realism) for t in sc.obj.tags])
             next_frame = 0
             for k in range(self.n_steps + 1):
                 self.step_index = k

@@ -170,7 +170,8 @@ class Driver:
                            tau_true_Nm=np.asarray(tau_true_Nm, float).tolist())
 
     def run_truth(self, stamp_ns: int, scenario: str, variant: VariantDraw, seed: int,
-                  object_points_O: F64, events: list[dict[str, object]]) -> RunTruth:
+                  object_points_O: F64, events: list[dict[str, object]],
+                  tag_X_OT: list[F64]) -> RunTruth:
         """What this run's world and sensors are, against what the estimator is told."""
         r = self.realism
         names = self.joint_names
@@ -194,7 +195,8 @@ class Driver:
             camera_pose_error=Pose.from_matrix(r.X_CC_err),
             exposure_gain_wave=[float(v) for v in r.exposure_wave],
             pixel_noise=float(r.config.pixel_noise), jpeg_quality=r.config.jpeg_quality,
-            appearance_json=r.appearance_json(), events_json=json.dumps(events))
+            appearance_json=r.appearance_json(), events_json=json.dumps(events),
+            tag_X_OT=[Pose.from_matrix(X) for X in tag_X_OT])
 
 
 def truth(namespace: str, suffix: str) -> str:

@@ -93,14 +93,20 @@ WATER_PALM_APPROACH_M = 0.024
 # THUMB_WATER, solved by posture_search like THUMB_WRAP but for the bottle against the palm at
 # x 45, z 45 mm (WATER_GRASP_CENTRE_XZ_P).
 THUMB_WATER: Posture = posture(thumb=(1.472, -0.077, 0.738, 1.032))
-# Shampoo: pads 50 deg round the far side of its section (centre x 30, z 42 mm, half axes 32
-# and 20 mm): 12 mm outside (PRE) and 12 mm inside (WRAP).
-SHAMPOO_PRE: Posture = posture(index=(0.027, 1.215, 0.351, 1.090),
-                               middle=(0.000, 1.215, 0.352, 1.089),
-                               ring=(-0.027, 1.215, 0.351, 1.090))
-SHAMPOO_WRAP: Posture = posture(index=(0.070, 0.881, 1.717, 0.063),
-                                middle=(0.000, 0.880, 1.717, 0.063),
-                                ring=(-0.070, 0.881, 1.717, 0.063))
+# Shampoo (tuned in simulation, not by IK: the bottle stands 13 mm off the palm, its section's
+# -x end some 15 mm out from the thumb's CMC joint). THUMB_FOLD: the thumb bent back in the palm
+# plane first, so that its swing in front of the palm (to THUMB_BACK) clears the bottle however
+# it stands. PRE: the fingers half curled in front of its +x end, not touching. GRASP (closes
+# inside the bottle, the torque limits stop it) and THUMB (pressing its -x end towards the
+# fingers) close together: the middle phalanges take the bottle's +x end and the fingertips its
+# far side, against the thumb, the palm left free (the fingers closing alone pull it onto the
+# palm).
+SHAMPOO_THUMB_FOLD: Posture = posture(thumb=(0.0, -0.5, 0.0, 0.0))
+SHAMPOO_PRE: Posture = posture(index=(0.05, 0.5, 0.6, 0.3), middle=(0.0, 0.5, 0.6, 0.3),
+                               ring=(-0.05, 0.5, 0.6, 0.3))
+SHAMPOO_GRASP: Posture = posture(index=(0.05, 1.0, 1.05, 0.6), middle=(0.0, 1.0, 1.05, 0.6),
+                                 ring=(-0.05, 1.0, 1.05, 0.6))
+SHAMPOO_THUMB: Posture = posture(thumb=(1.5, 0.3, 0.3, 0.0))  # its tip kept off the tag
 
 # Fingertip tripods, solved by posture_search (bar_tripod): the thumb dome on the -x side, the
 # index and middle domes on the +x side of a bar along y_P, index 12 mm towards -y and middle 12

@@ -30,7 +30,8 @@ same map for collision pieces, visual parts and tag positions, so the simulated 
 rigid body whose frame O is the truth the recording reports. ``A`` is capped at a tenth of the
 object's smallest half-extent (a pen does not bulge by 2 mm). ``w`` fades the shape error out
 towards the face the object stands on (``with_base``: the lowest ``BASE_FADE_M`` along the
-world's vertical at the start), so a bottle keeps a flat base and stands as its model does; the
+world's vertical at the start), so a bottle keeps a flat base and stands as its model does, and
+around each AprilTag (``with_flat_spots``), so a tag stays a flat sticker on the surface; the
 scene then sets the simulated object down where the model's lowest point was.
 """
 
@@ -158,6 +159,16 @@ class RealismDraw:
     # (m); None: no fade (see with_base).
     base_up_O: F64 | None = None
     base_height_m: float = 0.0
+    # Spheres (centres (k, 3) in O, radii (k,) m) inside which the shape error is zero: the
+    # printed tags stay flat and on the surface, as stickers on a real object do.
+    flat_centres_O: F64 | None = None
+    flat_radii_m: F64 | None = None
+
+    def with_flat_spots(self, centres_O: F64, radii_m: F64) -> RealismDraw:
+        """This draw with no shape error within ``radii_m`` of ``centres_O`` (fading out over
+        ``BASE_FADE_M`` beyond)."""
+        return dataclasses.replace(self, flat_centres_O=np.asarray(centres_O, float).reshape(-1, 3),
+                                   flat_radii_m=np.asarray(radii_m, float).ravel())
 
     def with_base(self, R_WO: F64, points_O: F64) -> RealismDraw:
         """This draw with the shape error faded out at the object's lowest points along the
@@ -171,6 +182,10 @@ class RealismDraw:
         if self.base_up_O is not None:
             a = np.clip((x @ self.base_up_O - self.base_height_m) / BASE_FADE_M, 0.0, 1.0)
             d = d * (a * a * (3.0 - 2.0 * a))[:, None]
+        if self.flat_centres_O is not None and self.flat_radii_m is not None:
+            for c, r in zip(self.flat_centres_O, self.flat_radii_m, strict=True):
+                a = np.clip((np.linalg.norm(x - c, axis=1) - r) / BASE_FADE_M, 0.0, 1.0)
+                d = d * (a * a * (3.0 - 2.0 * a))[:, None]
         return d
 
     @property
@@ -236,3 +251,37 @@ def draw(config: RealismConfig, rng: np.random.Generator, nq: int,
     phase = float(rng.uniform(0.0, 2.0 * np.pi))
     return RealismDraw(config, scale, waves, phases, float(amplitude), links, offsets, X_err,
                        (config.exposure_amplitude, period, phase))
+
+
+def lift_onto_surface(X_OT: F64, half_edge_m: float, triangles_O: F64,
+                      clearance_m: float = 3e-4) -> F64:
+    """``X_OT`` moved out along the tag's outward normal (``-z_T``) until its centre and corners
+    lie at least ``clearance_m`` outside ``triangles_O`` (n, 3, 3), the simulated surface: a
+    coarse face whose corners the shape error moved must not cover the sticker."""
+    X = np.array(X_OT, float)
+    out = -X[:3, 2]
+    R = X[:3, :3]
+    spots = [X[:3, 3] + R @ np.array([sx, sy, 0.0]) * half_edge_m
+             for sx, sy in ((0, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))]
+    tri = np.asarray(triangles_O, float)
+    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    need = -np.inf
+    for spot in spots:
+        # Rays from 3 cm outside inwards (Moller-Trumbore over every triangle): the first hit
+        # is the outer surface over this spot of the tag.
+        o, d = spot + 0.03 * out, -out
+        h = np.cross(d, e2)
+        a = np.einsum("ij,ij->i", e1, h)
+        ok = np.abs(a) > 1e-12
+        f = np.where(ok, 1.0 / np.where(ok, a, 1.0), 0.0)
+        sv = o - tri[:, 0]
+        u = f * np.einsum("ij,ij->i", sv, h)
+        q = np.cross(sv, e1)
+        v = f * (q @ d)
+        t = f * np.einsum("ij,ij->i", e2, q)
+        hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0) & (t < 0.06)
+        if hit.any():
+            need = max(need, 0.03 - float(t[hit].min()))  # surface height over the spot
+    if need > -clearance_m:
+        X[:3, 3] = X[:3, 3] + (need + clearance_m) * out
+    return X

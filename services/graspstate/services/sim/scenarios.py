@@ -208,20 +208,25 @@ def water() -> Scenario:
 
 
 def shampoo() -> Scenario:
-    """Exp. IV: a free-form shampoo bottle grasped with the fingertips and the middle phalanges
-    on its far side against the thumb and the palm's edge: neither a power nor a fingertip
-    grasp; then lifted."""
-    # Low on the bottle, so that the fingertips stay clear of its tag.
-    X_WP = frames.pose(R_SIDE, [0.0, 0.0, 0.075])
-    # Turned 15 deg about the vertical, which keeps its tag clear of the index fingertip.
-    X_WO = frames.pose(frames.matrix_from_rpy([0.0, 0.0, np.radians(15.0)]),
-                       [0.03, PALM_HALF_THICK_M + 0.02 + 0.01, 0.09])
-    pre = pz.merge(pz.OPEN_SIDE, pz.SHAMPOO_PRE)
-    wrap = pz.merge(pz.THUMB_WRAP, pz.SHAMPOO_WRAP)
-    keys = (_kf(0.0, pz.OPEN_SIDE), _kf(0.5, pz.OPEN_SIDE), _kf(2.0, pre), _kf(4.0, wrap),
-            _kf(5.0, wrap), _kf(7.5, wrap, 0.08), _kf(20.0, wrap, 0.08))
+    """Exp. IV: a free-form shampoo bottle standing on the table, taken with the fingers' middle
+    phalanges and fingertips on its far side against the thumb, clear of the palm: neither a
+    power nor a fingertip grasp; then lifted."""
+    # Low on the bottle, so that the fingertips stay clear of its tag (from 102 mm up).
+    X_WP = frames.pose(R_SIDE, [0.0, 0.0, 0.065])
+    # Turned -15 deg about the vertical: its tag faces the camera and turns away from the thumb
+    # (at +15 deg the thumb hid up to 80 % of it); 13 mm off the palm (nothing touches it at
+    # the start, and the grasp leaves the palm free).
+    X_WO = frames.pose(frames.matrix_from_rpy([0.0, 0.0, np.radians(-15.0)]),
+                       [0.045, PALM_HALF_THICK_M + 0.0415, 0.09])
+    # The thumb folds back in the palm plane, swings in front of the palm (bent back), then
+    # fingers and thumb close together.
+    pre = pz.merge(pz.SHAMPOO_PRE, pz.THUMB_BACK)
+    held = pz.merge(pz.SHAMPOO_GRASP, pz.SHAMPOO_THUMB)
+    keys = (_kf(0.0, pz.OPEN_SIDE), _kf(0.5, pz.OPEN_SIDE), _kf(0.9, pz.SHAMPOO_THUMB_FOLD),
+            _kf(1.5, pre), _kf(3.0, held), _kf(4.5, held), _kf(7.5, held, 0.08),
+            _kf(20.0, held, 0.08))
     return Scenario("shampoo", "shampoo", shampoo.__doc__ or "", X_WP, X_WO, keys, SIDE_CAMERA,
-                    held_from_s=4.0, lift_from_s=5.0, torque_scale=0.4)
+                    held_from_s=4.5, lift_from_s=4.5, torque_scale=0.4)
 
 
 def brush() -> Scenario:

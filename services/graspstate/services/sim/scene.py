@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 
 from graspstate.common import frames
 from graspstate.common.models.hand import DEFAULT_HAND_URDF, HandModel
-from graspstate.common.models.objects import ObjectModel
+from graspstate.common.models.objects import ObjectModel, TagDefinition
 from graspstate.services.sim import realism as rl
 from graspstate.services.sim.tags import add_tag
 
@@ -270,8 +270,19 @@ def _add_object(spec: mujoco.MjSpec, obj: ObjectModel, X_WO: F64, friction: floa
                       density=0.0, rgba=rgba)
     for k, tag in enumerate(obj.tags):
         add_tag(spec, body, f"object_tag_{k}", tag.tag_id, tag.size_m,
-                realism.deform_pose(np.asarray(tag.X_OT)), group=GROUP_TAG)
+                simulated_tag_pose(obj, tag, realism), group=GROUP_TAG)
     return body
+
+
+def simulated_tag_pose(obj: ObjectModel, tag: TagDefinition, realism: rl.RealismDraw) -> F64:
+    """Where the simulated object carries ``tag`` (``X_OT`` in O): the model's pose mapped by the
+    shape mismatch, then lifted onto the simulated surface (no face may cover the sticker)."""
+    X = realism.deform_pose(np.asarray(tag.X_OT))
+    if realism.shape_amplitude_m == 0.0 and np.all(realism.object_scale == 1.0):
+        return X
+    tris = np.concatenate([realism.deform(np.asarray(p.vertices, float))[np.asarray(p.faces)]
+                           for p in obj.parts if p.name != "tag_patch"])
+    return rl.lift_onto_surface(X, 0.5 * tag.size_m, tris)
 
 
 def _add_environment(spec: mujoco.MjSpec, scene: SceneSpec) -> None:
@@ -330,6 +341,9 @@ def build_scene(scene: SceneSpec, realism: rl.RealismConfig | None = None,
     model_points = np.asarray(obj.mesh_vertices, float)
     draw = rl.draw(cfg, realism_rng or np.random.default_rng(0), hand.nq,
                    half_extent).with_base(scene.X_WO[:3, :3], model_points)
+    if obj.tags:  # tags: flat stickers, no shape error under them (half diagonal + 3 mm)
+        draw = draw.with_flat_spots(np.array([np.asarray(t.X_OT)[:3, 3] for t in obj.tags]),
+                                    np.array([0.71 * t.size_m + 0.003 for t in obj.tags]))
     # Set the simulated object down where the model's lowest point was (a scaled object would
     # start inside the table or above it).
     up_O = scene.X_WO[:3, :3].T @ np.array([0.0, 0.0, 1.0])
