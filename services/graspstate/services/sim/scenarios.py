@@ -15,7 +15,8 @@ inner face. Two palm orientations are used:
 The project hand's thumb opposes the index and middle fingertips 6-7 cm out from the palm (its
 CMC joint lifts it out of the palm plane in front of the fingers), so the brush and the pen are
 held in true fingertip tripods (thumb, index and middle distal links only), the pen picked from
-the bare table; the bottles are held in power grasps against the palm.
+the bare table; ketchup and water are held in power grasps against the palm, the shampoo by
+the fingers' distal and middle phalanges against the thumb.
 
 Phases used by the tests: ``held_from_s`` (the object is held from then on), ``lift_from_s`` (the
 arm starts lifting), and scenario-specific windows in ``windows``; ``motion_window`` names the
