@@ -304,11 +304,16 @@ def test_a_killed_recorder_leaves_its_flushed_chunks_readable(tmp_path: Path) ->
     back = RecordingReader(out)
     assert not back.complete  # no summary: recovered by a scan
     got = triples(back.messages(decode=True))  # decodes too: every recovered message is whole
-    # Arrival order is play order, so what survives is a prefix of the play order; what is lost
-    # is at most the one chunk that was still open.
+    # Per key, arrival order is play order, so what survives of each key is a prefix of it (the
+    # truth keys come through a second subscriber, whose samples may interleave differently with
+    # the others'); what is lost is at most the one chunk that was still open.
     assert 0 < len(got) < len(original)
-    assert got == original[:len(got)]
-    assert sum(len(d) for _, _, d in original[len(got):]) < chunk
+    got_by_key, original_by_key = per_key(got), per_key(original)
+    for key, items in got_by_key.items():
+        assert items == original_by_key[key][:len(items)], key
+    lost = [d for k, items in original_by_key.items()
+            for _, d in items[len(got_by_key.get(k, [])):]]
+    assert sum(len(d) for d in lost) < chunk
 
 
 @pytest.mark.slow
