@@ -307,7 +307,8 @@ def test_a_killed_recorder_leaves_its_flushed_chunks_readable(tmp_path: Path) ->
     # Per key, arrival order is play order, so what survives of each key is a prefix of it (the
     # truth keys come through a second subscriber, whose samples may interleave differently with
     # the others'); what is lost is at most the one chunk that was still open.
-    assert 0 < len(got) < len(original)
+    # (Nothing lost is possible too: the kill may come right after a chunk was flushed.)
+    assert 0 < len(got) <= len(original)
     got_by_key, original_by_key = per_key(got), per_key(original)
     for key, items in got_by_key.items():
         assert items == original_by_key[key][:len(items)], key
