@@ -27,14 +27,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from graspstate.common import frames
-from graspstate.common.messages import Message
+from graspstate.common.messages import Message, truth_key
 from graspstate.common.models.hand import DEFAULT_HAND_URDF, HandModel
 from graspstate.services.sim import driver as drv
 from graspstate.services.sim import realism as rl
 from graspstate.services.sim.events import SlipDriver, SlipEvent
 from graspstate.services.sim.render import CameraRenderer
 from graspstate.services.sim.scenarios import Scenario
-from graspstate.services.sim.scene import TIMESTEP_S, Scene, build_scene, simulated_tag_pose
+from graspstate.services.sim.scene import TIMESTEP_S, Scene, build_scene
 from graspstate.services.sim.variants import VariantDraw, apply_variant, draw_variant
 
 F64 = NDArray[np.float64]
@@ -138,7 +138,7 @@ class Simulation:
         return f"{self.config.namespace}/{suffix}"
 
     def truth_key(self, suffix: str) -> str:
-        return drv.truth(self.config.namespace, suffix)
+        return truth_key(self.config.namespace, suffix)
 
     def initial_estimate(self, X_PO_true: F64) -> F64:
         """``X_PO_init`` for SceneInit: the true pose moved by the configured offset (in P)."""
@@ -164,7 +164,7 @@ class Simulation:
             yield self.truth_key(drv.TRUTH_RUN), dv.run_truth(
                 START_NS, self.scenario.name, self.variant, self.config.seed,
                 np.asarray(sc.obj.mesh_vertices), events,
-                [simulated_tag_pose(sc.obj, t, sc.realism) for t in sc.obj.tags])
+                list(sc.tag_X_OT))
             next_frame = 0
             for k in range(self.n_steps + 1):
                 self.step_index = k

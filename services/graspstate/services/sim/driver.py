@@ -37,7 +37,6 @@ from graspstate.common.messages import (
     Pose,
     RunTruth,
     SceneInit,
-    truth_key,
 )
 from graspstate.services.sim import realism as rl
 from graspstate.services.sim.variants import VariantDraw
@@ -197,8 +196,3 @@ class Driver:
             pixel_noise=float(r.config.pixel_noise), jpeg_quality=r.config.jpeg_quality,
             appearance_json=r.appearance_json(), events_json=json.dumps(events),
             tag_X_OT=[Pose.from_matrix(X) for X in tag_X_OT])
-
-
-def truth(namespace: str, suffix: str) -> str:
-    """Full truth key of ``suffix`` (``TRUTH_SAMPLES`` or ``TRUTH_RUN``)."""
-    return truth_key(namespace, suffix)

@@ -107,6 +107,7 @@ class Scene:
     K: F64  # (3, 3) intrinsics of the camera, px
     q_init: F64  # (nq,) joints at the start
     realism: rl.RealismDraw  # how the simulated hand, object and sensors differ from the models
+    tag_X_OT: tuple[F64, ...]  # where the simulated object carries its tags (model order, in O)
     hand_body_link: dict[int, str] = field(default_factory=dict)  # MuJoCo body id -> link name
 
     # ----- state access -------------------------------------------------------------------
@@ -241,9 +242,10 @@ def _add_arm(spec: mujoco.MjSpec, palm: mujoco.MjsBody, X_WP: F64) -> None:
 
 
 def _add_object(spec: mujoco.MjSpec, obj: ObjectModel, X_WO: F64, friction: float,
-                realism: rl.RealismDraw) -> mujoco.MjsBody:
+                realism: rl.RealismDraw) -> list[F64]:
     """The object as simulated: the model's pieces, parts and tags mapped by the run's shape
-    mismatch (``realism.deform``, identity at realism ``none``), at the model's mass."""
+    mismatch (``realism.deform``, identity at realism ``none``), at the model's mass. Returns
+    the simulated tags' poses ``X_OT`` (model order)."""
     body = spec.worldbody.add_body(name="object", pos=X_WO[:3, 3].tolist(),
                                    quat=_quat(X_WO[:3, :3]))
     body.add_freejoint(name="object_free")
@@ -268,10 +270,10 @@ def _add_object(spec: mujoco.MjSpec, obj: ObjectModel, X_WO: F64, friction: floa
         body.add_geom(name=f"object_{part.name}", type=mujoco.mjtGeom.mjGEOM_MESH,
                       meshname=mesh.name, contype=0, conaffinity=0, group=GROUP_VISUAL,
                       density=0.0, rgba=rgba)
-    for k, tag in enumerate(obj.tags):
-        add_tag(spec, body, f"object_tag_{k}", tag.tag_id, tag.size_m,
-                simulated_tag_pose(obj, tag, realism), group=GROUP_TAG)
-    return body
+    tag_poses = [simulated_tag_pose(obj, tag, realism) for tag in obj.tags]
+    for k, (tag, X_OT) in enumerate(zip(obj.tags, tag_poses, strict=True)):
+        add_tag(spec, body, f"object_tag_{k}", tag.tag_id, tag.size_m, X_OT, group=GROUP_TAG)
+    return tag_poses
 
 
 def simulated_tag_pose(obj: ObjectModel, tag: TagDefinition, realism: rl.RealismDraw) -> F64:
@@ -359,7 +361,7 @@ def build_scene(scene: SceneSpec, realism: rl.RealismConfig | None = None,
     root = spec.worldbody.first_body()
     _add_arm(spec, root, scene.X_WP)
     friction = obj.friction if scene.object_friction is None else scene.object_friction
-    _add_object(spec, obj, scene.X_WO, friction, draw)
+    tag_poses = _add_object(spec, obj, scene.X_WO, friction, draw)
     _add_environment(spec, scene)
     if cfg.object_print or cfg.table_texture or cfg.distractor:
         from graspstate.services.sim.appearance import AppearanceConfig, add_appearance
@@ -392,5 +394,5 @@ def build_scene(scene: SceneSpec, realism: rl.RealismConfig | None = None,
         camera_id=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "head"),
         K=intrinsics(scene.camera.width, scene.camera.height, scene.camera.fovy_deg),
         q_init=np.array([scene.posture_init.get(n, 0.0) for n in hand.joint_names]),
-        realism=draw, hand_body_link=hand_links,
+        realism=draw, tag_X_OT=tuple(tag_poses), hand_body_link=hand_links,
     )
