@@ -13,5 +13,7 @@ def test_bench_reports_step_times_and_replay(capsys) -> None:
     fs = doc["fusion_step"]
     for part in ("step", "contacts", "kinematics_jacobians", "torque", "ekf_linalg"):
         assert 0.0 < fs[part]["median_us"] <= fs[part]["p99_us"]
-    assert fs["steps"] == 20 and fs["contacts_used_mean"] >= 3
+    # the synthetic grasp keeps contacts in the update (ketchup: ~1.2 per step since the torque
+    # stage lets the penetrating links explain the torques first; 3-4 before)
+    assert fs["steps"] == 20 and fs["contacts_used_mean"] >= 1
     assert doc["replay"]["x_real_time_total"] > 0.0 and doc["nq"] == 16

@@ -238,7 +238,8 @@ def test_constant_joint_bias_is_recovered(scenes) -> None:
     q_meas = bias_true.copy()
     X0 = fr.pose(fr.so3_exp(np.radians([0.5, -0.3, 0.4])), [0.002, -0.001, 0.0015])
     s = ekf.initial_state(0, X0, hand.nq, 0.02, math.radians(5), math.radians(5))
-    cfg = EkfConfig(measurement=MeasurementModel.NORMAL)  # FULL's no-slip rows slow it down
+    # FULL's no-slip rows slow it down; the models are exact here: near-perfect contacts
+    cfg = EkfConfig(measurement=MeasurementModel.NORMAL, sigma_contact_m=0.0005)
     ws = hand.new_workspace()
     for k in range(30):  # a still grasp: predict (Q only) and update, contacts re-run each step
         s = ekf.predict(s, np.zeros(hand.nq), 0.01, None, cfg)
@@ -254,14 +255,14 @@ def test_constant_joint_bias_is_recovered(scenes) -> None:
 def test_update_gates_absurd_innovations(scenes) -> None:
     hand, box = scenes["gripper"], scenes["box"]
     q = np.array([BOX_HALF_M, BOX_HALF_M])
-    # A confident estimate 15 mm off: the penetration is ~100 sigma, beyond the gate.
+    # A confident estimate 15 mm off: the penetration is ~25 sigma, beyond the gate.
     s = ekf.initial_state(0, fr.pose(np.eye(3), [0, 0.015, 0]), 2, 0.0003, 0.01, 1e-5)
     cands = contacts_from_gjk(hand, hand.new_workspace(), box, s.X_PO, q)
     pen = cands.select(cands.distance_m < 0)
-    res = ekf.update_with_info(s, pen, EkfConfig(gate_nis=400.0))
+    res = ekf.update_with_info(s, pen, EkfConfig(gate_nis=400.0, sigma_contact_m=0.0005))
     assert not res.used.any() and res.nis[0] > 400.0
     np.testing.assert_array_equal(res.state.X_PO, s.X_PO)
-    loose = ekf.update_with_info(s, pen, EkfConfig(gate_nis=1e6))
+    loose = ekf.update_with_info(s, pen, EkfConfig(gate_nis=1e6, sigma_contact_m=0.0005))
     assert loose.used.all() and loose.state.X_PO[1, 3] < 0.014
 
 

@@ -86,7 +86,8 @@ def test_penetration_resolved_and_torque_contacts_used(gripper) -> None:
             assert right_force is not None
             assert right_force[1] > 5.0  # pushes the box towards +y
         cov = np.array(est.pose_covariance).reshape(6, 6)
-        assert cov[1, 1] < 1e-6 and len(est.bias_rad) == 2
+        # y pinned to about the contact noise (one contact, or two with the torque one)
+        assert cov[1, 1] < (1.25 * f.config.sigma_contact_m) ** 2 and len(est.bias_rad) == 2
 
 
 def test_torque_mode_without_torques_falls_back_to_kinematic_contacts(gripper) -> None:
@@ -145,15 +146,14 @@ def test_predicted_steps_follow_moving_fingers(gripper) -> None:
 
 def test_moving_fingers_carry_the_estimate(gripper) -> None:
     """Both fingers slide +y by 5 mm in 0.1 s: one pushes the box, the estimate follows by the
-    updates. It lags by about v sqrt(R_c / Q_c) = 50 mm/s * sqrt((0.5 mm)^2 0.04 s / (4 mm/s^0.5)^2)
-    = 1.25 mm, whatever the fusion rate (here every joint state, 1 kHz)."""
+    updates. It lags by about v sqrt(R_c / Q_c) = 50 mm/s * sqrt((2 mm)^2 0.04 s / (8 mm/s^0.5)^2)
+    = 2.5 mm, whatever the fusion rate (here every joint state, 1 kHz)."""
     f = _filter(gripper, Mode.JOINTS_TORQUE, offset=(0.0, 0.0, 0.0), update_rate_hz=None)
     for k in range(101):
         s = 0.005 * k / 100
         est = f.step(_js(1_000_000 * (k + 1), q=(BOX_HALF_M + s, BOX_HALF_M - s)))
     assert est is not None
-    assert est.X_PO.p_m[1] == pytest.approx(0.005, abs=1.5e-3)
-    assert est.X_PO.p_m[1] > 0.003
+    assert 0.005 - 0.003 < est.X_PO.p_m[1] < 0.005 + 0.0015
 
 
 def test_joint_order_by_name_and_unknown_names(gripper) -> None:

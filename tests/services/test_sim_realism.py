@@ -9,8 +9,10 @@ are what today's simulator writes (first 0.5 s re-simulated), (5) the run sets a
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
+import msgspec
 import mujoco
 import numpy as np
 import pytest
@@ -247,8 +249,32 @@ def test_shipped_recording_is_what_the_simulator_writes(name: str) -> None:
                                                     realism=SHIPPED_REALISM))
     fresh = [(k, msg.stamp_ns, m.encode(msg)) for k, msg in sim.messages()]
     fresh = [t for t in fresh if t[1] <= first + 500_000_000]
-    assert [k for k, _, _ in fresh] == [k for k, _, _ in expected]
-    assert fresh == expected
+    assert [(k, t) for k, t, _ in fresh] == [(k, t) for k, t, _ in expected]
+    # Bit for bit on the machine that wrote them; another CPU's BLAS kernels change the last
+    # digits of poses computed from MuJoCo's state (seen: 1e-14 px), so floats are compared to
+    # 1e-9 relative. Integers, strings and image bytes must match exactly.
+    for (key, stamp, new), (_, _, old) in zip(fresh, expected, strict=True):
+        if new != old:
+            _assert_close(msgspec.msgpack.decode(new), msgspec.msgpack.decode(old), key, stamp)
+
+
+def _assert_close(a: object, b: object, key: str, stamp: int, path: str = "") -> None:
+    where = f"{key} @ {stamp}{path}"
+    if isinstance(a, float) or isinstance(b, float):
+        assert isinstance(a, int | float) and isinstance(b, int | float), where
+        assert math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-12), (where, a, b)
+    elif isinstance(a, dict) and isinstance(b, dict):
+        assert a.keys() == b.keys(), where
+        for k in a:
+            _assert_close(a[k], b[k], key, stamp, f"{path}.{k}")
+    elif isinstance(a, list) and isinstance(b, list):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _assert_close(x, y, key, stamp, f"{path}[{i}]")
+    elif isinstance(a, str) and isinstance(b, str) and a != b and a[:1] in "{[":
+        _assert_close(json.loads(a), json.loads(b), key, stamp, path)  # RunTruth's JSON fields
+    else:
+        assert a == b, (where, a, b)
 
 
 def test_run_sets_are_disjoint_and_checked(tmp_path: Path) -> None:

@@ -90,10 +90,12 @@ class EkfConfig:
     """Every tunable of the EKF and of the estimator that steps it (SI units)."""
 
     # --- process noise Q (random walks, per sqrt(second)) ---------------------------------------
-    sigma_pos_rw_m: float = 0.004  # object position random walk (m / sqrt(s))
-    # object orientation random walk (rad / sqrt(s)); 3 deg, not 2: with 2 the filter claimed
-    # 1-2 deg while the terminal tilt errors were 5-10 deg (overconfident, errors locked in)
-    sigma_rot_rw_rad: float = math.radians(3.0)
+    # Object pose random walks (m / sqrt(s), rad / sqrt(s)): what the contact prediction of
+    # Eq. 7 misses (rolling, sliding, the motion before the contacts hold). 8 mm and 0.1 rad
+    # (5.7 deg), chosen on the tuning set (docs/results.md, "Estimator issue"): with 4 mm and
+    # 3 deg the Monte Carlo NEES was 4-10 times too large.
+    sigma_pos_rw_m: float = 0.008
+    sigma_rot_rw_rad: float = 0.1
     sigma_bias_rw_rad: float = math.radians(0.05)  # joint-bias random walk (rad / sqrt(s))
     # Prediction noise proportional to the predicted motion: std of each pose component grows by
     # this fraction of the predicted displacement of that step (rolling/slipping contacts make the
@@ -102,11 +104,18 @@ class EkfConfig:
 
     # --- contact measurement (Eq. 9-19) -------------------------------------------------------
     measurement: MeasurementModel = MeasurementModel.FULL  # see MeasurementModel
-    sigma_contact_m: float = 0.0005  # std of the "perfect" measurement c_f - c_o = 0 (m)
-    sigma_tangent_m: float = 0.005  # FULL only: std of its tangential rows (m, >= the normal)
+    # std of the "perfect" measurement c_f - c_o = 0 (m): 2 mm, the size of what the models
+    # miss (object shape and scale, link lengths, elastic joints, soft contacts); 0.5 mm made
+    # every contact a near-equality and the covariance collapsed in weakly observable directions
+    sigma_contact_m: float = 0.002
+    # FULL only: std of its tangential rows (m, >= the normal). GJK's nearest points slide on
+    # the surface, so these rows carry no measurement: they only keep the object from sliding
+    # far along the fingers in one step. 30 mm: at 5-10 mm, ten contacts pinned the position
+    # along a bottle's axis to 2-3 mm while the error there was 30 mm.
+    sigma_tangent_m: float = 0.03
     # std for torque contacts that do not penetrate the estimate (d >= 0): a torque contact is
     # inferred, not seen, and a false one must not pull hard (m)
-    sigma_torque_contact_m: float = 0.0005
+    sigma_torque_contact_m: float = 0.005
     # Depth at which a touching link sits in the object (m): the measurement is
     # ``c_f - c_o = -contact_depth_m * n`` instead of 0. Soft fingertips and soft contact
     # models press in (MuJoCo's here: ~0.5 mm at rest); 0 is the paper's rigid form.
@@ -120,7 +129,12 @@ class EkfConfig:
     # The gate of torque contacts that do not penetrate: tighter, as ignoring a false inferred
     # contact is harmless while a penetration must be resolved whatever it takes
     torque_gate_nis: float = 9.0
-    iterations: int = 1  # update iterations, contacts re-run at the updated state (IEKF); >= 1
+    # Most update iterations per fusion step (IEKF): while an update moves the object farther
+    # than iterate_tol_m / iterate_tol_rad, contacts, normals and torque contacts are found again
+    # at the updated state and the update is redone from the prior there; >= 1
+    iterations: int = 1
+    iterate_tol_m: float = 0.001
+    iterate_tol_rad: float = 0.01
     eig_floor: float = 1e-12  # smallest eigenvalue kept in P (variance units: m^2, rad^2)
     # Tikhonov damping of G^+ (m^2): twist directions whose singular value is below ~1 cm (a
     # rotation about a near line of contacts) are damped out instead of amplified
@@ -138,6 +152,9 @@ class EkfConfig:
     # The torque stage sees the penetrating candidates and only the nearest other one per
     # kinematic chain (finger); False: every candidate (the paper's form).
     torque_nearest_per_chain: bool = True
+    # The penetrating candidates explain the torques first, the ones with a gap get the rest
+    # (TorqueConfig.kinematic_first); False: one pseudo-inverse over all (the paper's form).
+    torque_kinematic_first: bool = True
     # Prediction (Eq. 7) uses the contacts the mode allows, penetrating deeper than this (m) for
     # kinematic ones (a grazing contact barely drives the object).
     predict_min_penetration_m: float = 0.0
@@ -156,6 +173,7 @@ class EkfConfig:
     # whatever the rate (the paper's form).
     contact_noise_period_s: float | None = 0.04
 
+
     # --- stepping ----------------------------------------------------------------------------
     update_rate_hz: float | None = 25.0  # fusion rate (Hz); None = every joint state
     history_s: float = 2.0  # how long state snapshots are kept for rollback (s)
@@ -163,7 +181,7 @@ class EkfConfig:
     def __post_init__(self) -> None:
         positive = ("sigma_pos_rw_m", "sigma_rot_rw_rad", "sigma_contact_m", "sigma_tangent_m",
                     "sigma_torque_contact_m", "gate_nis", "torque_gate_nis",
-                    "max_distance_m", "history_s")
+                    "max_distance_m", "history_s", "iterate_tol_m", "iterate_tol_rad")
         for name in positive:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
@@ -202,7 +220,8 @@ class EkfConfig:
         return TorqueConfig(friction_angle_rad=self.friction_angle_rad,
                             force_threshold_N=self.force_threshold_N,
                             nearest_per_chain=self.torque_nearest_per_chain,
-                            touch_distance_m=self.touch_distance_m)
+                            touch_distance_m=self.touch_distance_m,
+                            kinematic_first=self.torque_kinematic_first)
 
     def replace(self, **changes: Any) -> EkfConfig:
         """A copy with some fields changed (validated again)."""

@@ -307,6 +307,11 @@ def _delta(a: EkfState, b: EkfState) -> F64:
     return np.concatenate([fr.local_delta(a.X_PO, b.X_PO), b.bias_rad - a.bias_rad])
 
 
+def state_delta(a: EkfState, b: EkfState) -> F64:
+    """``b ⊖ a``: the error state (6+m,) taking ``a`` to ``b``."""
+    return _delta(a, b)
+
+
 def apply_delta(state: EkfState, delta: ArrayLike, P: ArrayLike) -> EkfState:
     """``state ⊕ delta`` with covariance ``P`` (same stamp)."""
     d = np.asarray(delta, dtype=float)

@@ -271,11 +271,7 @@ class GraspEKF:
         cfg = self.config
         cands = self.candidates(post, inputs.q_meas_rad)
         used, forces = self.select_contacts(cands, inputs.tau_Nm, flags)
-        pressing = np.asarray(used.distance_m) < -cfg.predict_min_penetration_m
-        pressed = used if pressing.all() else used.select(pressing)
-        chains = np.unique(self._chain[np.asarray(pressed.link_index)])
-        # One touching finger does not hold the object (it may slide): no drive then.
-        drive = pressed if len(chains) >= cfg.predict_min_chains else None
+        drive = self._driving(used)
         if first:
             prior = post
         else:
@@ -286,26 +282,27 @@ class GraspEKF:
             prior = ekf.predict(post, q_dot, dt, drive, cfg)
         # Linearised where the contacts were computed: the last posterior, at the new stamp.
         at = ekf.EkfState(prior.stamp_ns, post.X_PO, post.bias_rad, prior.P)
-        # Kinematic contacts (penetrating) are seen; torque contacts with a gap only inferred.
-        seen = np.asarray(used.distance_m) < cfg.touch_distance_m
-        sigma = np.where(seen, cfg.sigma_contact_m, cfg.sigma_torque_contact_m)
-        gate = np.where(seen, cfg.gate_nis, cfg.torque_gate_nis)
         scale = self._noise_scale(inputs.stamp_ns, first)
-        res = ekf.update_with_info(prior, self._pressed(used), cfg, at=at, sigma_m=sigma,
-                                   gate_nis=gate, noise_scale=scale)
+        res, seen = self._update(prior, at, used, scale)
+        health_res, health_seen, health_used = res, seen, used
+        # Relinearise while the update moves the state far (a deep penetration, a large initial
+        # error): contacts and normals found again at the iterate (Gauss-Newton on the MAP, the
+        # IEKF); at joint rate the first update moves little and this costs nothing.
         for _ in range(cfg.iterations - 1):
-            if not res.used.any():
+            step = ekf.state_delta(at, res.state)
+            if (np.linalg.norm(step[:3]) < cfg.iterate_tol_m
+                    and np.linalg.norm(step[3:6]) < cfg.iterate_tol_rad):
                 break
-            again = self._same_pairs(self.candidates(res.state, inputs.q_meas_rad), used)
-            if again is None:
-                break
-            res = ekf.update_with_info(prior, self._pressed(again), cfg, at=res.state,
-                                       sigma_m=sigma, gate_nis=gate, noise_scale=scale)
+            at = ekf.EkfState(prior.stamp_ns, res.state.X_PO, res.state.bias_rad, prior.P)
+            used, forces = self.select_contacts(self.candidates(at, inputs.q_meas_rad),
+                                                inputs.tau_Nm)
+            drive = self._driving(used)
+            res, seen = self._update(prior, at, used, scale)
         gated = int((~res.used).sum())
         # A gated torque contact with a gap is a false inference set aside (by design); a gated
         # penetration is a measurement the filter cannot explain.
-        self.health.add(inputs.stamp_ns, res.nis_fused, res.rows_fused,
-                        int((~res.used & seen).sum()), len(used.distance_m))
+        self.health.add(inputs.stamp_ns, health_res.nis_fused, health_res.rows_fused,
+                        int((~health_res.used & health_seen).sum()), len(health_used.distance_m))
         if gated:
             self.stats.gated_contacts += gated
             flags.append("gated")
@@ -316,6 +313,27 @@ class GraspEKF:
         self._drive, self._used, self._forces = drive, used, forces
         self.stats.fused += 1
         return self._estimate(inputs.stamp_ns, used, forces, flags)
+
+    def _update(self, prior: ekf.EkfState, at: ekf.EkfState, used: ContactCandidates,
+                scale: float) -> tuple[ekf.UpdateResult, NDArray[np.bool_]]:
+        """The contact update of ``prior`` with ``used`` found at the iterate ``at``, and which
+        contacts were seen (penetrating) rather than inferred from torques."""
+        cfg = self.config
+        # Kinematic contacts (penetrating) are seen; torque contacts with a gap only inferred.
+        seen = np.asarray(used.distance_m) < cfg.touch_distance_m
+        sigma = np.where(seen, cfg.sigma_contact_m, cfg.sigma_torque_contact_m)
+        gate = np.where(seen, cfg.gate_nis, cfg.torque_gate_nis)
+        res = ekf.update_with_info(prior, self._pressed(used), cfg, at=at, sigma_m=sigma,
+                                   gate_nis=gate, noise_scale=scale)
+        return res, seen
+
+    def _driving(self, used: ContactCandidates) -> ContactCandidates | None:
+        cfg = self.config
+        pressing = np.asarray(used.distance_m) < -cfg.predict_min_penetration_m
+        pressed = used if pressing.all() else used.select(pressing)
+        chains = np.unique(self._chain[np.asarray(pressed.link_index)])
+        # One touching finger does not hold the object (it may slide): no drive then.
+        return pressed if len(chains) >= cfg.predict_min_chains else None
 
     def _noise_scale(self, stamp_ns: int, first: bool) -> float:
         """Factor on the contact noise of an update at ``stamp_ns``: ``sqrt(period / dt)`` with
@@ -345,19 +363,6 @@ class GraspEKF:
             return cands
         return dataclasses.replace(cands, c_f_P=cands.c_f_P + depth * cands.normal_P,
                                    distance_m=cands.distance_m + depth)
-
-    @staticmethod
-    def _same_pairs(cands: ContactCandidates,
-                    used: ContactCandidates) -> ContactCandidates | None:
-        """The pairs of ``used`` (link, piece) re-found in ``cands``; None if any went missing."""
-        pairs = zip(cands.link_index, cands.piece_index, strict=True)
-        index = {(int(li), int(pi)): k for k, (li, pi) in enumerate(pairs)}
-        order = [index.get((int(li), int(pi)))
-                 for li, pi in zip(used.link_index, used.piece_index, strict=True)]
-        if any(k is None for k in order):
-            return None
-        # In the order of ``used``: the per-contact noise and gates are aligned with it.
-        return cands.select(np.array(order, dtype=int))
 
     def _estimate(self, stamp_ns: int, used: ContactCandidates | None, forces: F64 | None,
                   flags: list[str]) -> GraspEstimate:

@@ -48,6 +48,9 @@ class TorqueConfig:
     # nearest_per_chain, only the nearest other one per finger (else every candidate).
     nearest_per_chain: bool = True
     touch_distance_m: float = 0.0
+    # Penetrating candidates explain the torques before the ones with a gap (see
+    # infer_torque_contacts); False: all seen candidates in one pseudo-inverse (the paper's form).
+    kinematic_first: bool = True
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.friction_angle_rad <= math.pi / 2:
@@ -171,16 +174,32 @@ def infer_torque_contacts(cands: ContactCandidates, tau_Nm: ArrayLike,
                           chains: NDArray[np.int64] | None, config: TorqueConfig) -> tuple[B, F64]:
     """The torque stage as both the estimator and the torque service run it: the accepted mask
     over all ``cands`` (n,) and the forces (n, 3) N (zero for candidates the stage did not see).
-    ``chains`` None: every candidate is seen."""
+    ``chains`` None: every candidate is seen.
+
+    ``config.kinematic_first``: the penetrating candidates (kinematic contacts, seen anyway)
+    explain the torques first, ``lambda_k = (J_k^T)^+ tau``; only what they leave,
+    ``tau - J_k^T lambda_k``, is attributed to the candidates with a gap. Solved jointly, the
+    pseudo-inverse spreads a finger's force over its touching and its nearby links and accepts
+    the nearby ones (at the true state of the shipped ketchup run, two false contacts per sample).
+    """
     n = len(cands)
     seen = np.ones(n, dtype=bool)
     if config.nearest_per_chain and chains is not None:
         seen = torque_candidate_mask(cands, chains, config.touch_distance_m)
-    sub = cands if seen.all() else cands.select(seen)
-    res = torque_contact_forces(sub, tau_Nm, friction_angle_rad=config.friction_angle_rad,
-                                force_threshold_N=config.force_threshold_N, rcond=config.rcond)
+    kin = seen & (np.asarray(cands.distance_m) < config.touch_distance_m)
+    gap = seen & ~kin
     accepted = np.zeros(n, dtype=bool)
-    accepted[np.flatnonzero(seen)[np.asarray(res.accepted, dtype=bool)]] = True
     forces = np.zeros((n, 3))
-    forces[seen] = res.forces_N
+    tau = np.asarray(tau_Nm, dtype=float)
+    groups = [seen] if not (config.kinematic_first and kin.any() and gap.any()) else [kin, gap]
+    for group in groups:
+        sub = cands if group.all() else cands.select(group)
+        res = torque_contact_forces(sub, tau, friction_angle_rad=config.friction_angle_rad,
+                                    force_threshold_N=config.force_threshold_N,
+                                    rcond=config.rcond)
+        idx = np.flatnonzero(group)
+        accepted[idx[np.asarray(res.accepted, dtype=bool)]] = True
+        forces[group] = res.forces_N
+        # what these contacts explain is not left for the next group
+        tau = tau - np.einsum("kij,ki->j", sub.J, res.forces_N)
     return accepted, forces
