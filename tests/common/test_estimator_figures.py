@@ -8,7 +8,7 @@ update); the regressions this guards against were larger (NEES 4-10 times, false
 two per sample, see docs/results.md "Estimator issue").
 
 The perfect-start figures are not the issue's 2 mm / 1 deg: while the grasp closes the bottles
-tilt and slide (7-22 deg for ketchup) and the estimate lags the truth by 3-6 mm and 4-12 deg
+tilt and slide (7-22 deg for ketchup) and the estimate lags the truth by 3-9 mm and 6-12 deg
 (the pen's 28 deg are its roll about its own axis, which no contact sees).
 """
 
@@ -41,12 +41,12 @@ def _pinned(pos_mm: float, rot_deg: float, nees: float) -> tuple[float, float, f
 
 
 MC_PINNED: dict[tuple[str, str], tuple[float, float, float]] = {
-    ("ketchup", "joints"): _pinned(22.8, 5.9, 56.4),
-    ("ketchup", "joints+torque"): _pinned(20.9, 4.9, 67.8),
-    ("shampoo", "joints"): _pinned(36.8, 14.5, 44.7),
-    ("shampoo", "joints+torque"): _pinned(37.5, 16.1, 108.6),
-    ("water", "joints"): _pinned(48.2, 12.0, 48.0),
-    ("water", "joints+torque"): _pinned(42.8, 12.0, 59.6),
+    ("ketchup", "joints"): _pinned(21.5, 7.3, 52.0),
+    ("ketchup", "joints+torque"): _pinned(18.4, 7.4, 51.3),
+    ("shampoo", "joints"): _pinned(33.7, 15.9, 46.5),
+    ("shampoo", "joints+torque"): _pinned(33.5, 15.3, 50.7),
+    ("water", "joints"): _pinned(56.4, 9.6, 67.4),
+    ("water", "joints+torque"): _pinned(55.0, 8.7, 88.4),
 }
 
 
@@ -109,7 +109,7 @@ def first_second_after_contact(path: Path, mode: Mode,
 # scenario -> (mm, deg) pinned, for joints and joints+torque alike
 PERFECT_START_PINNED: dict[str, tuple[float, float]] = {
     name: (1.3 * pos, 1.3 * rot) for name, (pos, rot) in {
-        "brush": (3.7, 11.7), "ketchup": (5.7, 7.7), "pen": (9.3, 27.6), "shampoo": (4.5, 3.8),
+        "brush": (3.7, 11.6), "ketchup": (9.0, 9.0), "pen": (7.5, 27.6), "shampoo": (5.7, 6.3),
         "water": (2.6, 6.0)}.items()}
 
 
@@ -132,3 +132,25 @@ def test_torque_stage_invents_few_contacts_at_the_true_state() -> None:
     joint = audit_torque_contacts(RECORDINGS / "ketchup.mcap",
                                   EkfConfig(torque_kinematic_first=False))
     assert joint.false_per_sample > 1.0, joint  # the failure this guards against is real
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", ["ketchup", "brush", "water", "shampoo", "pen"])
+def test_undisturbed_runs_are_never_lost(scenario: str) -> None:
+    """The health state stays out of ``lost`` on every undisturbed shipped run and mode."""
+    path = RECORDINGS / f"{scenario}.mcap"
+    reader = RecordingReader(path)
+    keys = [c.key for c in reader.channels()]
+    scene = reader.first(find_key(keys, "scene/init", path))
+    assert isinstance(scene, SceneInit)
+    hand, obj = load_models(scene)
+    for mode in (Mode.JOINTS, Mode.JOINTS_TORQUE):
+        f = GraspEKF(hand, obj, scene, mode, contact_messages=False)
+        states = set()
+        for rec in reader.messages(keys=[find_key(keys, "hand/joint_state", path)]):
+            assert isinstance(rec.message, JointState)
+            est = f.step(rec.message)
+            if est is not None:
+                states.add(est.health)
+        assert "lost" not in states, (scenario, mode.value, states)
+        assert "ok" in states

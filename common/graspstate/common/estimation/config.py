@@ -47,13 +47,20 @@ force_threshold_N 10                                           5.6 mm / 13.2 deg
 =============================================================  ==========================
 
 The run-to-run spread is large (one seed's cell can move by 5 mm for a small change), so only
-changes that helped on every seed and have a physical reason were kept. ``contact_depth_m`` (the
-simulator's soft contacts rest ~0.5 mm deep) and ``touch_distance_m`` stay at 0: both made the
-torque mode worse. Most of the orientation error left is about the objects' symmetry axes (see
-``terminal_tilt_err_deg`` in :mod:`graspstate.common.evaluation` and ``docs/results.md``). The
-second iteration does not measurably help and doubles the GJK time; fusing faster than ~25 Hz
-makes things worse (the same constraint is applied as if independent, more often), and 25 Hz
-keeps offline replay above 30x real time.
+changes that helped on every seed and have a physical reason were kept.
+
+Third round (the estimator issue), on the tuning set (``recordings/sets.yaml``: 14 valid runs x 3
+initial estimates drawn from the stated 2 cm / 5 deg, Monte Carlo medians over the 42 runs):
+the covariance was far too small (median NEES 60 joints, 254 joints+torque with the torque
+change below; consistent: 6).
+Contact noise 0.5 -> 2 mm (what the models miss), tangential rows 5 -> 30 mm (they carry no
+measurement and pinned unobservable directions), pose random walks 4 mm / 3 deg -> 8 mm / 0.1 rad
+per sqrt(s): joints NEES 60 -> 11, terminal position 19.3 -> 18.4 mm. Torque stage with the
+kinematic contacts explaining the torques first: joints+torque NEES 47 -> 32, position 21.2 ->
+17.4 mm; torque contacts at 5 mm: NEES 29; update iterations 1 -> 10 (relinearised only while an
+update moves far): NEES 11 / 24, position 17.1 / 17.0 mm; torque contacts at 20 mm: NEES 21,
+16.4 mm. Figures on the reporting set and the
+rate table: ``docs/results.md``, "Estimator issue".
 """
 
 
@@ -114,8 +121,10 @@ class EkfConfig:
     # along a bottle's axis to 2-3 mm while the error there was 30 mm.
     sigma_tangent_m: float = 0.03
     # std for torque contacts that do not penetrate the estimate (d >= 0): a torque contact is
-    # inferred, not seen, and a false one must not pull hard (m)
-    sigma_torque_contact_m: float = 0.005
+    # inferred, not seen: it says that a finger touches, not how far the estimate is off there,
+    # and a false one must not pull hard (m). 20 mm, about a phalanx: on the tuning set 5 / 10 /
+    # 20 mm gave NEES 24 / 21 / 21 and position 17.0 / 16.9 / 16.4 mm (joints+torque)
+    sigma_torque_contact_m: float = 0.02
     # Depth at which a touching link sits in the object (m): the measurement is
     # ``c_f - c_o = -contact_depth_m * n`` instead of 0. Soft fingertips and soft contact
     # models press in (MuJoCo's here: ~0.5 mm at rest); 0 is the paper's rigid form.
@@ -132,7 +141,7 @@ class EkfConfig:
     # Most update iterations per fusion step (IEKF): while an update moves the object farther
     # than iterate_tol_m / iterate_tol_rad, contacts, normals and torque contacts are found again
     # at the updated state and the update is redone from the prior there; >= 1
-    iterations: int = 1
+    iterations: int = 10
     iterate_tol_m: float = 0.001
     iterate_tol_rad: float = 0.01
     eig_floor: float = 1e-12  # smallest eigenvalue kept in P (variance units: m^2, rad^2)

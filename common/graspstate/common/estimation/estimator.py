@@ -284,7 +284,7 @@ class GraspEKF:
         at = ekf.EkfState(prior.stamp_ns, post.X_PO, post.bias_rad, prior.P)
         scale = self._noise_scale(inputs.stamp_ns, first)
         res, seen = self._update(prior, at, used, scale)
-        health_res, health_seen, health_used = res, seen, used
+        health_res, health_seen = res, seen
         # Relinearise while the update moves the state far (a deep penetration, a large initial
         # error): contacts and normals found again at the iterate (Gauss-Newton on the MAP, the
         # IEKF); at joint rate the first update moves little and this costs nothing.
@@ -302,7 +302,7 @@ class GraspEKF:
         # A gated torque contact with a gap is a false inference set aside (by design); a gated
         # penetration is a measurement the filter cannot explain.
         self.health.add(inputs.stamp_ns, health_res.nis_fused, health_res.rows_fused,
-                        int((~health_res.used & health_seen).sum()), len(health_used.distance_m))
+                        int((~health_res.used & health_seen).sum()))
         if gated:
             self.stats.gated_contacts += gated
             flags.append("gated")

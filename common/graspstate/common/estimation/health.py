@@ -8,8 +8,13 @@ summed NIS is chi-square(dof)):
 - ``ok``: the summed NIS is below the ``p_degraded`` quantile;
 - ``degraded``: above it (innovations larger than the covariance explains: a slip, a wrong
   contact, a model error), or contacts were gated out in the window;
-- ``lost``: above ``lost_factor`` times that quantile, or no contact at all for ``window_s``
-  after the object had been touched (dropped, or the estimate has drifted off the fingers).
+- ``lost``: above ``lost_factor`` times that quantile (the measurements contradict the estimate
+  grossly: re-localise).
+
+Having no contact is not evidence by itself: with joint positions alone an estimate often sits
+just clear of every finger while the object is held (no link penetrates, nothing to correct),
+and an earlier rule "no contact for a second after the first touch = lost" fired on 11 of 14
+undisturbed tuning runs in ``joints`` mode. The flag ``no_contacts`` of each estimate says it.
 
 A controller can act on it: trust the pose (ok), slow down or re-grasp (degraded), stop and
 re-localise (lost). ``nis_ratio`` is the summed NIS over its degrees of freedom (1 when
@@ -70,19 +75,14 @@ class HealthMonitor:
         self._nis = 0.0
         self._dof = 0
         self._gated = 0
-        self._touched = False
-        self._last_contact_ns: int | None = None
 
-    def add(self, stamp_ns: int, nis_sum: float, dof: int, gated: int, contacts: int) -> None:
-        """One fusion step: the summed NIS of the fused contacts, their rows, the gated ones,
-        and how many contacts the step had (fused or not)."""
+    def add(self, stamp_ns: int, nis_sum: float, dof: int, gated: int) -> None:
+        """One fusion step: the summed NIS of the fused contacts, their rows, and how many
+        penetrating contacts the gate left out."""
         self._window.append((stamp_ns, nis_sum, dof, gated))
         self._nis += nis_sum
         self._dof += dof
         self._gated += gated
-        if contacts:
-            self._touched = True
-            self._last_contact_ns = stamp_ns
         horizon = stamp_ns - round(self.config.window_s * 1e9)
         while self._window and self._window[0][0] <= horizon:
             _, n, d, g = self._window.popleft()
@@ -96,10 +96,7 @@ class HealthMonitor:
         dof = self._dof
         ratio = max(self._nis, 0.0) / dof if dof else 0.0
         bound = _bound(dof, cfg.p_degraded) if dof else 0.0
-        window_ns = round(cfg.window_s * 1e9)
-        untouched = (self._touched and self._last_contact_ns is not None
-                     and stamp_ns - self._last_contact_ns >= window_ns)
-        if untouched or (dof and ratio > cfg.lost_factor * bound):
+        if dof and ratio > cfg.lost_factor * bound:
             state = Health.LOST
         elif (dof and ratio > bound) or self._gated > 0:
             state = Health.DEGRADED

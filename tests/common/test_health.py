@@ -1,0 +1,73 @@
+"""The innovation health signal (graspstate.common.estimation.health) on known NIS sequences."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from graspstate.common.estimation.health import Health, HealthConfig, HealthMonitor
+
+STEP_NS = 40_000_000  # 25 Hz fusion
+ROWS = 9  # three contacts of three rows
+
+
+def _feed(monitor: HealthMonitor, nis_per_step: np.ndarray, t0_ns: int = 0,
+          gated: int = 0) -> list[Health]:
+    states = []
+    for k, nis in enumerate(nis_per_step):
+        stamp = t0_ns + k * STEP_NS
+        monitor.add(stamp, float(nis), ROWS, gated)
+        states.append(monitor.report(stamp).state)
+    return states
+
+
+def test_consistent_innovations_are_ok() -> None:
+    """NIS drawn from chi-square(rows), as a consistent filter gives: ok at the 99.9 % bound on
+    nearly every window (1 s = 25 steps = 225 degrees of freedom)."""
+    rng = np.random.default_rng(4)
+    states = _feed(HealthMonitor(), chi2.rvs(ROWS, size=2500, random_state=rng))
+    assert states.count(Health.OK) / len(states) > 0.99
+    assert Health.LOST not in states
+
+
+def test_inflated_innovations_degrade_then_recover() -> None:
+    rng = np.random.default_rng(5)
+    calm = chi2.rvs(ROWS, size=50, random_state=rng)
+    monitor = HealthMonitor()
+    _feed(monitor, calm)
+    # innovations three times their predicted size (a slip, a wrong model): NIS x 9
+    rough = _feed(monitor, 9.0 * chi2.rvs(ROWS, size=25, random_state=rng), t0_ns=50 * STEP_NS)
+    first = rough.index(Health.DEGRADED)
+    assert first * STEP_NS <= 500_000_000  # within half a second
+    assert Health.LOST not in rough
+    after = _feed(monitor, chi2.rvs(ROWS, size=50, random_state=rng), t0_ns=75 * STEP_NS)
+    assert after[-1] is Health.OK  # the window has moved past the rough second
+
+
+def test_gross_contradiction_is_lost_and_a_gated_penetration_degrades() -> None:
+    monitor = HealthMonitor()
+    states = _feed(monitor, np.full(5, 1000.0 * ROWS))
+    assert states[-1] is Health.LOST
+    report = monitor.report(4 * STEP_NS)
+    assert report.nis_ratio > 10.0 * report.nis_bound
+    gated = HealthMonitor()
+    assert _feed(gated, np.full(3, float(ROWS)), gated=1)[-1] is Health.DEGRADED
+
+
+def test_no_update_at_all_is_ok_not_lost() -> None:
+    """Steps without contacts (no rows) carry no evidence either way."""
+    monitor = HealthMonitor()
+    for k in range(100):
+        monitor.add(k * STEP_NS, 0.0, 0, 0)
+    report = monitor.report(99 * STEP_NS)
+    assert report.state is Health.OK and report.dof == 0 and report.nis_ratio == 0.0
+
+
+def test_bad_configuration_names_the_field() -> None:
+    with pytest.raises(ValueError, match="window_s"):
+        HealthConfig(window_s=0.0)
+    with pytest.raises(ValueError, match="p_degraded"):
+        HealthConfig(p_degraded=1.5)
+    with pytest.raises(ValueError, match="lost_factor"):
+        HealthConfig(lost_factor=0.5)
