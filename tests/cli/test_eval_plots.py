@@ -71,7 +71,7 @@ def test_figure_draws_the_numpy_quantiles_of_the_runs() -> None:
     from graspstate.cli.plots import mc_figure
 
     modes = (Mode.RIGID, Mode.JOINTS)
-    [res] = monte_carlo([PEN], modes, 4, seed=1, duration_s=1.0, jobs=1)
+    [res] = monte_carlo([PEN], modes, 4, seed=1, duration_s=2.0, jobs=1)
     bands = res.bands()
     fig = mc_figure(bands, "test")
     ax_p, ax_r = fig.axes
@@ -79,7 +79,7 @@ def test_figure_draws_the_numpy_quantiles_of_the_runs() -> None:
         pos = np.stack([run.results[j].series.pos_err_mm for run in res.runs]).astype(float)
         rot = np.stack([run.results[j].series.rot_err_deg for run in res.runs]).astype(float)
         t = res.runs[0].results[j].series.t_s
-        assert len(t) > 90 and t[0] == pytest.approx(0.0, abs=0.01)
+        assert len(t) > 190 and t[0] == pytest.approx(0.0, abs=0.01)
         assert np.ptp(np.median(pos, axis=0)) > 0.5  # the errors do change over time
         for ax, series in ((ax_p, pos), (ax_r, rot)):
             lines = [ln for ln in ax.lines if ln.get_color() == ax.lines[3 * j].get_color()]

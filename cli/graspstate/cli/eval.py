@@ -19,6 +19,9 @@ stated initial covariance, every mode on each, statistics per mode instead of on
 median and the 5-95 % band over the runs per mode; without, ``DIR/<recording stem>_errors.png``
 with one line per mode; ``--json`` then also lists them (``"plots"``). The errors over time are
 not in the JSON.
+``--torque-audit``: no estimation; the torque stage at each ground-truth sample's true state,
+counting the torque contacts it accepts on links that do not touch
+(:mod:`graspstate.common.torque_audit`; ``--json``: ``{"torque_audit": [...]}``).
 ``--record OUT.mcap`` writes every mode's estimates (key ``graspstate/eval/<mode>/estimate``) and
 the ground truth; with several recordings, one file each: ``OUT-<recording stem>.mcap``.
 Exit status: 0, or 2 for a recording that cannot be read or bad arguments (one line on stderr).
@@ -46,6 +49,7 @@ from graspstate.common.evaluation import (
 from graspstate.common.log import get_logger
 from graspstate.common.monte_carlo import MonteCarloResult, monte_carlo
 from graspstate.common.recording import RecordingWriter
+from graspstate.common.torque_audit import audit_torque_contacts
 
 log = get_logger("cli.eval")
 
@@ -69,6 +73,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="seed of the Monte Carlo draws (default: %(default)s)")
     parser.add_argument("--jobs", type=int, default=None, metavar="J",
                         help="worker processes for the Monte Carlo (default: one per core)")
+    parser.add_argument("--torque-audit", action="store_true",
+                        help="instead of estimating: run the torque stage at the true state and "
+                             "count the torque contacts it invents (graspstate.common."
+                             "torque_audit)")
     parser.add_argument("--plots", type=Path, default=None, metavar="DIR",
                         help="write error-over-time PNGs to DIR (Monte Carlo: median and 5-95 %% "
                              "band per mode; needs matplotlib)")
@@ -183,6 +191,28 @@ def _run_monte_carlo(args: argparse.Namespace, modes: tuple[Mode, ...],
     return 0
 
 
+def _run_torque_audit(args: argparse.Namespace, config: EkfConfig) -> int:
+    audits = []
+    for path in args.recordings:
+        try:
+            audits.append(audit_torque_contacts(path, config))
+        except (ValueError, OSError) as exc:
+            text = str(exc) if str(path) in str(exc) else f"{path}: {exc}"
+            print(f"graspstate eval: {text}".replace("\n", " "), file=sys.stderr)
+            return 2
+    if args.json:
+        print(json.dumps({"torque_audit": [a.to_json() for a in audits]}))
+        return 0
+    print(f"{'recording':<28}{'samples':>8}{'gap seen':>9}{'accepted':>9}{'false':>7}"
+          f"{'false/sample':>13}")
+    for a in audits:
+        print(f"{Path(a.recording).name:<28}{a.samples:>8d}{a.gap_candidates:>9d}"
+              f"{a.accepted_gap:>9d}{a.false_accepted:>7d}{a.false_per_sample:>13.3f}")
+    print("(torque stage at the true state; accepted: candidates with a gap it accepts; false: "
+          "of those, links the simulator does not report touching)")
+    return 0
+
+
 def _write_plots(folder: Path, results: list[MonteCarloResult] | list[RecordingResult],
                  ) -> list[str]:
     """One PNG per recording in ``folder`` (see :mod:`graspstate.cli.plots`); their paths."""
@@ -212,6 +242,8 @@ def run(args: argparse.Namespace) -> int:
     except MissingExtraError as exc:
         print(exc, file=sys.stderr)
         return 2
+    if args.torque_audit:
+        return _run_torque_audit(args, config)
     if args.monte_carlo is not None:
         return _run_monte_carlo(args, modes, config)
     several = len(args.recordings) > 1
