@@ -167,3 +167,18 @@ def test_torque_beats_rigid_on_shipped_ketchup() -> None:
     by = {r.mode: r for r in res.results}
     assert by["joints+torque"].terminal_pos_err_mm < by["rigid"].terminal_pos_err_mm
 
+
+
+def test_scores_are_the_same_with_and_without_estimate_messages() -> None:
+    """Without a sink the evaluation steps the filters without building GraspEstimates
+    (GraspEKF.advance); the scores must be those of the messages' path, to the bit."""
+    kept: list[GraspEstimate] = []
+    quiet = evaluate_recording(SHIPPED_KETCHUP, (Mode.JOINTS, Mode.JOINTS_TORQUE),
+                               duration_s=4.0)
+    loud = evaluate_recording(SHIPPED_KETCHUP, (Mode.JOINTS, Mode.JOINTS_TORQUE),
+                              duration_s=4.0, sink=lambda mode, est: kept.append(est))
+    assert len(kept) == sum(r.steps for r in loud.results)
+    for a, b in zip(quiet.results, loud.results, strict=True):
+        assert (a.terminal_pos_err_mm, a.terminal_rot_err_deg, a.mean_nees, a.rms_pos_err_mm) \
+            == (b.terminal_pos_err_mm, b.terminal_rot_err_deg, b.mean_nees, b.rms_pos_err_mm)
+        np.testing.assert_array_equal(a.series.pos_err_mm, b.series.pos_err_mm)

@@ -315,14 +315,19 @@ def evaluate_recording(path: Path | str, modes: Sequence[Mode] = DEFAULT_MODES,
         last_js = msg.stamp_ns
         for m, f in filters.items():
             t0 = time.perf_counter()
-            est = f.step(msg)
+            if sink is None:  # the scores read the state: no GraspEstimate messages to build
+                est = None
+                accepted = f.advance(msg)
+            else:
+                est = f.step(msg)
+                accepted = est is not None
             wall[m] += time.perf_counter() - t0
-            if est is None:
+            if not accepted:
                 continue
             state = f.state
-            assert state is not None  # an estimate comes only from a filter with a state
-            tracks[m].append(est.stamp_ns, state.X_PO, state.P[:6, :6].copy())  # pose: read-only
-            if sink is not None:
+            assert state is not None  # an accepted step leaves a state
+            tracks[m].append(msg.stamp_ns, state.X_PO, state.P[:6, :6].copy())  # read-only
+            if sink is not None and est is not None:
                 sink(m, est)
     if first_js is None or last_js is None:
         raise RecordingError(f"{path}: no joint states on `{js_key}`")

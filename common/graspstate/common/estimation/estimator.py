@@ -46,6 +46,7 @@ import dataclasses
 import enum
 from collections import deque
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -107,6 +108,16 @@ class HistoryEntry:
 
     state: ekf.EkfState
     inputs: StepInputs
+
+
+class _Outcome(NamedTuple):
+    """What a step leaves for its GraspEstimate: stamp, the contacts used and their torque
+    forces (N), flags."""
+
+    stamp_ns: int
+    used: ContactCandidates | None
+    forces: F64 | None
+    flags: list[str]
 
 
 @dataclass(slots=True)
@@ -184,6 +195,16 @@ class GraspEKF:
 
     def step(self, js: JointState) -> GraspEstimate | None:
         """Fuse one joint state; the estimate at its stamp, or None if it was rejected."""
+        out = self._advance(js)
+        return None if out is None else self._estimate(*out)
+
+    def advance(self, js: JointState) -> bool:
+        """:meth:`step` without building the :class:`GraspEstimate` message (offline evaluation
+        reads :attr:`state`; the message costs about as much as a predicted step). False if the
+        joint state was rejected."""
+        return self._advance(js) is not None
+
+    def _advance(self, js: JointState) -> _Outcome | None:
         if self._last_stamp is not None and js.stamp_ns <= self._last_stamp:
             if js.stamp_ns == self._last_stamp:
                 self.stats.duplicate += 1
@@ -201,16 +222,16 @@ class GraspEKF:
             s = self.scene
             self._state = ekf.initial_state(inputs.stamp_ns, self._X_init, len(self._names),
                                             s.sigma_pos_m, s.sigma_rot_rad, s.sigma_bias_rad)
-            estimate = self._fuse(inputs, first=True)
+            out = self._fuse(inputs, first=True)
         elif (self.mode is not Mode.RIGID and self._last_fused is not None
               and inputs.stamp_ns - self._last_fused.stamp_ns < self.config.update_period_ns):
             self.stats.predicted += 1
-            estimate = self._predict_only(inputs)
+            out = self._predict_only(inputs)
         else:
-            estimate = self._fuse(inputs, first=False)
+            out = self._fuse(inputs, first=False)
         self._last_inputs = inputs
         self._remember(inputs)
-        return estimate
+        return out
 
     def _inputs(self, js: JointState) -> StepInputs | None:
         q = np.asarray(js.q_rad, dtype=float)
@@ -259,7 +280,7 @@ class GraspEKF:
                 forces = all_forces[mask]
         return cands.select(mask), forces
 
-    def _fuse(self, inputs: StepInputs, *, first: bool) -> GraspEstimate:
+    def _fuse(self, inputs: StepInputs, *, first: bool) -> _Outcome:
         flags: list[str] = ["initial"] if first else []
         post = self._state
         assert post is not None
@@ -267,7 +288,7 @@ class GraspEKF:
             self._state = ekf.EkfState(inputs.stamp_ns, post.X_PO, post.bias_rad, post.P)
             self._last_fused = inputs
             self.stats.fused += 1
-            return self._estimate(inputs.stamp_ns, None, None, flags)
+            return _Outcome(inputs.stamp_ns, None, None, flags)
         cfg = self.config
         cands = self.candidates(post, inputs.q_meas_rad)
         used, forces = self.select_contacts(cands, inputs.tau_Nm, flags)
@@ -312,7 +333,7 @@ class GraspEKF:
         self._last_fused = inputs
         self._drive, self._used, self._forces = drive, used, forces
         self.stats.fused += 1
-        return self._estimate(inputs.stamp_ns, used, forces, flags)
+        return _Outcome(inputs.stamp_ns, used, forces, flags)
 
     def _update(self, prior: ekf.EkfState, at: ekf.EkfState, used: ContactCandidates,
                 scale: float) -> tuple[ekf.UpdateResult, NDArray[np.bool_]]:
@@ -344,7 +365,7 @@ class GraspEKF:
         dt = (stamp_ns - self._last_fused.stamp_ns) * 1e-9
         return float(np.sqrt(period / min(max(dt, 1e-6), period)))
 
-    def _predict_only(self, inputs: StepInputs) -> GraspEstimate:
+    def _predict_only(self, inputs: StepInputs) -> _Outcome:
         """A joint state between fusion steps: the state moved by the last fusion step's contacts
         over the time since the previous joint state, the covariance grown (flag
         ``predicted``)."""
@@ -353,7 +374,7 @@ class GraspEKF:
         dt = (inputs.stamp_ns - last.stamp_ns) * 1e-9
         q_dot = (inputs.q_meas_rad - last.q_meas_rad) / dt
         self._state = ekf.predict(post, q_dot, dt, self._drive, self.config)
-        return self._estimate(inputs.stamp_ns, self._used, self._forces, ["predicted"])
+        return _Outcome(inputs.stamp_ns, self._used, self._forces, ["predicted"])
 
     def _pressed(self, cands: ContactCandidates) -> ContactCandidates:
         """``cands`` as the update sees them: each link ``contact_depth_m`` deeper than at rest,
