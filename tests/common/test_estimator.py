@@ -146,14 +146,15 @@ def test_predicted_steps_follow_moving_fingers(gripper) -> None:
 
 def test_moving_fingers_carry_the_estimate(gripper) -> None:
     """Both fingers slide +y by 5 mm in 0.1 s: one pushes the box, the estimate follows by the
-    updates. It lags by about v sqrt(R_c / Q_c) = 50 mm/s * sqrt((2 mm)^2 0.04 s / (8 mm/s^0.5)^2)
-    = 2.5 mm, whatever the fusion rate (here every joint state, 1 kHz)."""
+    updates. In steady state it would lag by v sqrt(R_c / Q_c) = 50 mm/s * sqrt((2 mm)^2 0.2 s /
+    (8 mm/s^0.5)^2) = 5.6 mm, whatever the fusion rate (here every joint state, 1 kHz); after
+    0.1 s it has followed about half of the 5 mm (2.6 mm)."""
     f = _filter(gripper, Mode.JOINTS_TORQUE, offset=(0.0, 0.0, 0.0), update_rate_hz=None)
     for k in range(101):
         s = 0.005 * k / 100
         est = f.step(_js(1_000_000 * (k + 1), q=(BOX_HALF_M + s, BOX_HALF_M - s)))
     assert est is not None
-    assert 0.005 - 0.003 < est.X_PO.p_m[1] < 0.005 + 0.0015
+    assert 0.0015 < est.X_PO.p_m[1] < 0.005 + 0.0015
 
 
 def test_joint_order_by_name_and_unknown_names(gripper) -> None:

@@ -8,7 +8,7 @@ update); the regressions this guards against were larger (NEES 4-10 times, false
 two per sample, see docs/results.md "Estimator issue").
 
 The perfect-start figures are not the issue's 2 mm / 1 deg: while the grasp closes the bottles
-tilt and slide (7-22 deg for ketchup) and the estimate lags the truth by 3-9 mm and 6-12 deg
+tilt and slide (7-22 deg for ketchup) and the estimate lags the truth by 3-12 mm and 4-12 deg
 (the pen's 28 deg are its roll about its own axis, which no contact sees).
 """
 
@@ -41,12 +41,12 @@ def _pinned(pos_mm: float, rot_deg: float, nees: float) -> tuple[float, float, f
 
 
 MC_PINNED: dict[tuple[str, str], tuple[float, float, float]] = {
-    ("ketchup", "joints"): _pinned(21.5, 7.3, 52.0),
-    ("ketchup", "joints+torque"): _pinned(18.4, 7.4, 51.3),
-    ("shampoo", "joints"): _pinned(33.7, 15.9, 46.5),
-    ("shampoo", "joints+torque"): _pinned(33.5, 15.3, 50.7),
-    ("water", "joints"): _pinned(56.4, 9.6, 67.4),
-    ("water", "joints+torque"): _pinned(55.0, 8.7, 88.4),
+    ("ketchup", "joints"): _pinned(22.4, 5.3, 36.7),
+    ("ketchup", "joints+torque"): _pinned(22.9, 5.1, 38.0),
+    ("shampoo", "joints"): _pinned(32.2, 15.9, 28.2),
+    ("shampoo", "joints+torque"): _pinned(32.4, 15.9, 31.1),
+    ("water", "joints"): _pinned(46.6, 8.8, 31.4),
+    ("water", "joints+torque"): _pinned(42.3, 8.7, 33.5),
 }
 
 
@@ -109,8 +109,8 @@ def first_second_after_contact(path: Path, mode: Mode,
 # scenario -> (mm, deg) pinned, for joints and joints+torque alike
 PERFECT_START_PINNED: dict[str, tuple[float, float]] = {
     name: (1.3 * pos, 1.3 * rot) for name, (pos, rot) in {
-        "brush": (3.7, 11.6), "ketchup": (9.0, 9.0), "pen": (7.5, 27.6), "shampoo": (5.7, 6.3),
-        "water": (2.6, 6.0)}.items()}
+        "brush": (3.9, 11.5), "ketchup": (12.0, 8.4), "pen": (5.2, 27.5), "shampoo": (4.5, 4.2),
+        "water": (3.0, 5.9)}.items()}
 
 
 @pytest.mark.slow

@@ -59,7 +59,8 @@ per sqrt(s): joints NEES 60 -> 11, terminal position 19.3 -> 18.4 mm. Torque sta
 kinematic contacts explaining the torques first: joints+torque NEES 47 -> 32, position 21.2 ->
 17.4 mm; torque contacts at 5 mm: NEES 29; update iterations 1 -> 10 (relinearised only while an
 update moves far): NEES 11 / 24, position 17.1 / 17.0 mm; torque contacts at 20 mm: NEES 21,
-16.4 mm. Figures on the reporting set and the
+16.4 mm; contact noise per 0.2 s instead of 0.04 s (``contact_noise_period_s``): NEES 7 / 10,
+position 18.0 / 16.6 mm. Figures on the reporting set and the
 rate table: ``docs/results.md``, "Estimator issue".
 """
 
@@ -179,8 +180,12 @@ class EkfConfig:
     # the previous one uses them times sqrt(period / dt) (dt capped at the period), so the
     # information a constraint brings per second does not grow with the fusion rate: a contact
     # seen at 200 Hz is not eight times as certain as at 25 Hz. None: the figures per update,
-    # whatever the rate (the paper's form).
-    contact_noise_period_s: float | None = 0.04
+    # whatever the rate (the paper's form). 0.2 s, not 0.04: a contact's error (the object's
+    # shape and scale, link lengths, elastic joints) stays while it rests on the same spot, so
+    # independent information comes about that often, not at every update; on the tuning set
+    # the NEES went 11 -> 7 (joints) and 21 -> 10 (joints+torque), position +0.9 / +0.2 mm;
+    # 0.5 s gave 4.7 / 7.9 with joints+torque no better than joints.
+    contact_noise_period_s: float | None = 0.2
 
 
     # --- stepping ----------------------------------------------------------------------------
