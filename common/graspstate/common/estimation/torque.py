@@ -97,9 +97,14 @@ def contact_forces(cands: ContactCandidates, tau_Nm: ArrayLike, *, rcond: float 
     tau = np.asarray(tau_Nm, dtype=float)
     if tau.shape != (cands.nq,):
         raise ValueError(f"tau_Nm has shape {tau.shape}, expected ({cands.nq},)")
-    if len(cands) == 0:
+    return _forces(cands.J, tau, rcond)
+
+
+def _forces(J: F64, tau: F64, rcond: float) -> F64:
+    """:func:`contact_forces` on the point Jacobians ``J`` (k, 3, nq) alone."""
+    if len(J) == 0:
         return np.zeros((0, 3))
-    J_T = cands.stacked_jacobian().T  # (nq, 3n), Fortran order: what LAPACK wants
+    J_T = J.reshape(-1, J.shape[2]).T  # (nq, 3k), Fortran order: what LAPACK wants
     nq, rows = J_T.shape
     b = np.zeros((max(nq, rows), 1))
     b[:nq, 0] = tau
@@ -111,6 +116,15 @@ def contact_forces(cands: ContactCandidates, tau_Nm: ArrayLike, *, rcond: float 
         if info == 0:
             return x[:rows, 0].reshape(-1, 3)
     return (np.linalg.pinv(J_T, rcond=rcond) @ tau).reshape(-1, 3)  # failed, or NaN: as numpy
+
+
+def _accepted(forces: F64, normals: F64, friction_angle_rad: float,
+              force_threshold_N: float) -> tuple[B, B]:
+    """Per force (k, 3): inside the friction cone around the inward normal, above threshold."""
+    mag = np.sqrt(np.einsum("ij,ij->i", forces, forces))
+    # Inward component >= |f| cos(angle) <=> angle to -normal <= friction angle; zero forces fail.
+    inward = -np.einsum("ij,ij->i", forces, normals)
+    return (mag > 0.0) & (inward >= mag * math.cos(friction_angle_rad)), mag > force_threshold_N
 
 
 def torque_contact_forces(
@@ -125,11 +139,7 @@ def torque_contact_forces(
     tests of each candidate (see the module text for the signs). The keyword defaults are the
     paper's; the estimator and the torque service pass :class:`TorqueConfig` (8 N by default)."""
     forces = contact_forces(cands, tau_Nm, rcond=rcond)
-    mag = np.sqrt(np.einsum("ij,ij->i", forces, forces))
-    # Inward component >= |f| cos(angle) <=> angle to -normal <= friction angle; zero forces fail.
-    inward = -np.einsum("ij,ij->i", forces, cands.normal_P)
-    in_cone = (mag > 0.0) & (inward >= mag * math.cos(friction_angle_rad))
-    above = mag > force_threshold_N
+    in_cone, above = _accepted(forces, cands.normal_P, friction_angle_rad, force_threshold_N)
     return TorqueContactResult(forces, in_cone, above, in_cone & above)
 
 
@@ -162,11 +172,14 @@ def torque_candidate_mask(cands: ContactCandidates, chains: NDArray[np.int64],
     d = np.asarray(cands.distance_m)
     keep = d < touch_distance_m
     link_chain = chains[np.asarray(cands.link_index, dtype=int)]
-    for c in np.unique(link_chain[~keep]):
-        if c < 0:
-            continue  # a trunk link: the finger torques say nothing about it
-        idx = np.flatnonzero((link_chain == c) & ~keep)
-        keep[idx[np.argmin(d[idx])]] = True
+    # the others on a finger (trunk links, chain -1, say nothing to the finger torques), by
+    # finger and then distance: the first of each finger is its nearest
+    others = np.flatnonzero(~keep & (link_chain >= 0))
+    if others.size:
+        order = others[np.lexsort((d[others], link_chain[others]))]
+        first = np.ones(order.size, dtype=bool)
+        first[1:] = link_chain[order[1:]] != link_chain[order[:-1]]
+        keep[order[first]] = True
     return keep
 
 
@@ -191,15 +204,17 @@ def infer_torque_contacts(cands: ContactCandidates, tau_Nm: ArrayLike,
     accepted = np.zeros(n, dtype=bool)
     forces = np.zeros((n, 3))
     tau = np.asarray(tau_Nm, dtype=float)
+    if tau.shape != (cands.nq,):
+        raise ValueError(f"tau_Nm has shape {tau.shape}, expected ({cands.nq},)")
     groups = [seen] if not (config.kinematic_first and kin.any() and gap.any()) else [kin, gap]
     for group in groups:
-        sub = cands if group.all() else cands.select(group)
-        res = torque_contact_forces(sub, tau, friction_angle_rad=config.friction_angle_rad,
-                                    force_threshold_N=config.force_threshold_N,
-                                    rcond=config.rcond)
         idx = np.flatnonzero(group)
-        accepted[idx[np.asarray(res.accepted, dtype=bool)]] = True
-        forces[group] = res.forces_N
-        # what these contacts explain is not left for the next group
-        tau = tau - np.einsum("kij,ki->j", sub.J, res.forces_N)
+        J = cands.J[idx]
+        f = _forces(J, tau, config.rcond)
+        in_cone, above = _accepted(f, cands.normal_P[idx], config.friction_angle_rad,
+                                   config.force_threshold_N)
+        accepted[idx[in_cone & above]] = True
+        forces[idx] = f
+        if group is not groups[-1]:  # what these contacts explain is not left for the next
+            tau = tau - np.einsum("kij,ki->j", J, f)
     return accepted, forces
