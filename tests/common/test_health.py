@@ -71,3 +71,13 @@ def test_bad_configuration_names_the_field() -> None:
         HealthConfig(p_degraded=1.5)
     with pytest.raises(ValueError, match="lost_factor"):
         HealthConfig(lost_factor=0.5)
+
+
+def test_bound_is_the_chi_square_quantile() -> None:
+    """Exact up to 64 degrees of freedom, Wilson-Hilferty beyond: within 0.1 % of scipy."""
+    from graspstate.common.estimation.health import _bound
+
+    for dof in (1, 3, 9, 64, 65, 100, 225, 1000, 5000):
+        for p in (0.99, 0.999):
+            exact = chi2.ppf(p, dof) / dof
+            assert _bound(dof, p) == pytest.approx(exact, rel=1e-3), (dof, p)

@@ -24,11 +24,12 @@ consistent) and ``nis_bound`` the ratio at which ``degraded`` starts.
 from __future__ import annotations
 
 import enum
+import math
 from collections import deque
 from dataclasses import dataclass
 from functools import lru_cache
 
-from scipy.stats import chi2
+from scipy.stats import chi2, norm
 
 
 class Health(enum.Enum):
@@ -61,9 +62,27 @@ class HealthReport:
     dof: int  # rows fused in the window
 
 
-@lru_cache(maxsize=4096)
-def _bound(dof: int, p: float) -> float:
+_EXACT_DOF = 64  # up to this many degrees of freedom the quantile is scipy's, cached
+
+
+@lru_cache(maxsize=256)
+def _exact_bound(dof: int, p: float) -> float:
     return float(chi2.ppf(p, dof)) / dof
+
+
+@lru_cache(maxsize=16)
+def _normal_quantile(p: float) -> float:
+    return float(norm.ppf(p))
+
+
+def _bound(dof: int, p: float) -> float:
+    """The ``p`` quantile of chi-square(``dof``) over ``dof``. Above 64 degrees of freedom by
+    Wilson and Hilferty's cube-root normal approximation (relative error below 0.1 % there at
+    p = 0.999; scipy's ppf costs ~0.3 ms, and a window's dof changes at nearly every step)."""
+    if dof <= _EXACT_DOF:
+        return _exact_bound(dof, p)
+    a = 2.0 / (9.0 * dof)
+    return (1.0 - a + _normal_quantile(p) * math.sqrt(a)) ** 3
 
 
 class HealthMonitor:
