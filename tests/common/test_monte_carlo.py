@@ -140,19 +140,23 @@ def test_worker_count_does_not_change_the_results(static_recording: Path) -> Non
         np.testing.assert_array_equal(b1.rot_p95_deg, b2.rot_p95_deg)
 
 
-def _result(pos0: float, pos1: float, rot0: float, rot1: float) -> ModeResult:
+def _result(pos0: float, pos1: float, rot0: float, rot1: float,
+            tilt1: float | None = None) -> ModeResult:
     return ModeResult("joints", pos1, rot1, pos1, rot1, 10, 0.1, initial_pos_err_mm=pos0,
-                      initial_rot_err_deg=rot0, mean_nees=6.0, coverage_95=0.95)
+                      initial_rot_err_deg=rot0, mean_nees=6.0, coverage_95=0.95,
+                      terminal_tilt_err_deg=rot1 if tilt1 is None else tilt1)
 
 
 def test_converged_and_diverged_follow_their_definitions() -> None:
     runs = [_result(10.0, 5.0, 5.0, 2.0),    # closer in both: converged
             _result(10.0, 5.0, 5.0, 6.0),    # rotation worse: not converged
             _result(10.0, 41.0, 5.0, 2.0),   # > 2 x 10 + 20 mm: diverged
-            _result(10.0, 39.0, 5.0, 31.0)]  # > 30 deg: diverged
-    assert [is_diverged(r) for r in runs] == [False, False, True, True]
+            _result(10.0, 39.0, 5.0, 31.0),  # > 30 deg: diverged
+            _result(10.0, 9.0, 5.0, 80.0, 4.0)]  # rolled 80 deg about z_O, tilt 4 deg
+    assert [is_diverged(r) for r in runs] == [False, False, True, True, True]
+    assert [is_diverged(r, tilt=True) for r in runs] == [False, False, True, True, False]
     s = summarize(runs)
-    assert s.converged_share == 0.25 and s.diverged == 2
+    assert s.converged_share == 0.2 and s.diverged == 3 and s.diverged_tilt == 2
     with pytest.raises(ValueError, match="no Monte Carlo runs"):
         summarize([])
 

@@ -13,7 +13,8 @@ or split off; NEES of the 6-D pose covariance: see :mod:`graspstate.common.evalu
 stated initial covariance, every mode on each, statistics per mode instead of one run (see
 :mod:`graspstate.common.monte_carlo`); ``--json`` results then carry ``mc_runs``,
 ``median_pos_err_mm``, ``p95_pos_err_mm``, ``median_rot_err_deg``, ``p95_rot_err_deg``,
-``rms_*``, ``converged_share``, ``diverged``, ``mean_nees``, ``nees_band``, ``coverage_95``.
+``rms_*``, ``converged_share``, ``diverged``, ``diverged_tilt``, ``mean_nees``, ``nees_band``,
+``coverage_95``.
 ``--plots DIR`` (needs matplotlib, the ``plots`` extra) writes error-over-time figures
 (:mod:`graspstate.cli.plots`): with ``--monte-carlo``, ``DIR/<recording stem>_mc.png`` with the
 median and the 5-95 % band over the runs per mode; without, ``DIR/<recording stem>_errors.png``
@@ -152,15 +153,17 @@ def format_mc_table(res: MonteCarloResult) -> str:
     lines = [f"{Path(res.recording).name}: scenario {res.scenario}, {res.duration_s:.1f} s, "
              f"{s0.mc_runs} runs (NEES 95 % band for {s0.mc_runs} runs: {lo:.2f}..{hi:.2f})",
              f"{'mode':<15}{'pos med':>8}{'p95':>7}{'rot med':>8}{'p95':>7}{'tilt':>6}"
-             f"{'RMS mm':>8}{'RMS deg':>8}{'closer':>7}{'div':>4}{'NEES':>8}{'cov95':>6}"]
+             f"{'RMS mm':>8}{'RMS deg':>8}{'closer':>7}{'div':>4}{'divT':>5}{'NEES':>8}"
+             f"{'cov95':>6}"]
     for s in res.summaries:
         lines.append(f"{s.mode:<15}{s.median_pos_err_mm:>8.1f}{s.p95_pos_err_mm:>7.1f}"
                      f"{s.median_rot_err_deg:>8.1f}{s.p95_rot_err_deg:>7.1f}"
                      f"{s.median_tilt_err_deg:>6.1f}{s.rms_pos_err_mm:>8.1f}"
                      f"{s.rms_rot_err_deg:>8.1f}{s.converged_share:>7.2f}{s.diverged:>4d}"
-                     f"{s.mean_nees:>8.1f}{s.coverage_95:>6.2f}")
+                     f"{s.diverged_tilt:>5d}{s.mean_nees:>8.1f}{s.coverage_95:>6.2f}")
     lines.append("(terminal errors in mm and deg: median and 95th percentile over the runs; "
-                 "closer: share of runs ending closer than they started; div: diverged runs)")
+                 "closer: share of runs ending closer than they started; div: diverged runs; "
+                 "divT: the same with the tilt of z_O for the rotation)")
     return "\n".join(lines)
 
 

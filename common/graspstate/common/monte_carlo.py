@@ -14,6 +14,8 @@ recording depends only on ``(seed, k)``, so results do not depend on the number 
   runs and time (``rms_*``: the root of the mean of the per-run mean squares);
 - ``converged_share``: runs that end closer than they started, in position and in rotation;
 - ``diverged``: runs whose terminal error exceeds twice the initial error plus 20 mm, or 30 deg;
+  ``diverged_tilt`` the same with the tilt of z_O in place of the rotation (an object's roll
+  about its symmetry axis, which no contact sees, left out);
 - ``mean_nees``: the mean over runs of each run's time-averaged NEES of the 6-D pose error, with
   ``nees_band`` the two-sided 95 % band of a mean of ``N`` chi-square(6) values
   (``chi2(6N)/N`` quantiles): a consistent filter lands inside it 95 % of the time;
@@ -94,6 +96,7 @@ class MonteCarloSummary:
     median_tilt_err_deg: float
     converged_share: float
     diverged: int
+    diverged_tilt: int  # the same with the tilt of z_O instead of the whole rotation
     mean_nees: float
     nees_band: tuple[float, float]
     coverage_95: float
@@ -102,10 +105,13 @@ class MonteCarloSummary:
         return {k: json_value(v) for k, v in asdict(self).items()}
 
 
-def is_diverged(r: ModeResult) -> bool:
-    """Terminal error above twice the initial one plus 20 mm, or above 30 deg."""
+def is_diverged(r: ModeResult, *, tilt: bool = False) -> bool:
+    """Terminal error above twice the initial one plus 20 mm, or above 30 deg; ``tilt``: the
+    tilt of z_O instead of the whole rotation (the roll about an object's symmetry axis, which
+    no contact sees, does not count)."""
+    rot = r.terminal_tilt_err_deg if tilt else r.terminal_rot_err_deg
     return bool(r.terminal_pos_err_mm > DIVERGED_FACTOR * r.initial_pos_err_mm + DIVERGED_EXTRA_MM
-                or r.terminal_rot_err_deg > DIVERGED_ROT_DEG)
+                or rot > DIVERGED_ROT_DEG)
 
 
 def summarize(runs: Sequence[ModeResult]) -> MonteCarloSummary:
@@ -126,6 +132,7 @@ def summarize(runs: Sequence[ModeResult]) -> MonteCarloSummary:
         median_tilt_err_deg=float(np.median([r.terminal_tilt_err_deg for r in runs])),
         converged_share=float(np.mean(converged)),
         diverged=sum(is_diverged(r) for r in runs),
+        diverged_tilt=sum(is_diverged(r, tilt=True) for r in runs),
         mean_nees=float(np.mean(nees)), nees_band=nees_band(len(runs)),
         coverage_95=float(np.mean([r.coverage_95 for r in runs])))
 
