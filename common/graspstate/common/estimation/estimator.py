@@ -7,6 +7,8 @@ in any joint order whose names match the hand. Output of :meth:`GraspEKF.step`: 
 :class:`~graspstate.common.messages.GraspEstimate` stamped like the joint state (or ``None`` when
 the joint state was rejected: duplicate or out-of-order stamp, unknown joint names; counted in
 :attr:`GraspEKF.stats`, the state unchanged).
+:meth:`GraspEKF.advance` is the same step without building the message (offline evaluation
+reads :attr:`GraspEKF.state`).
 
 Every joint state gives an estimate at its own stamp. A fusion step (at most every
 ``1 / update_rate_hz``) predicts and updates; the joint states in between are predicted only
@@ -22,17 +24,21 @@ corrected one. A fusion step:
    also those the torque stage accepts (friction cone, force threshold), even when
    ``d >= 0``. The torque stage sees the touching candidates and the nearest other one per
    finger only (with more per finger, ``(J^T)^+ tau`` spreads each force over all of them: on
-   the ketchup recordings this made ~50 % of the accepted contacts false at the true state); a
-   torque contact with a gap gets its own noise and a tight gate (``torque_gate_nis``):
-   ignoring a false inferred contact costs little, resolving a penetration is a must;
+   the ketchup recordings this made ~50 % of the accepted contacts false at the true state),
+   and lets the touching ones explain the torques before the others get what is left
+   (``torque_kinematic_first``); a torque contact with a gap gets its own noise and a tight
+   gate (``torque_gate_nis``): ignoring a false inferred contact costs little, resolving a
+   penetration is a must;
 4. predict (Eq. 7-8) with the penetrating contacts, when they sit on at least
    ``predict_min_chains`` fingers (one finger touching does not hold the object, it slides) and
    a rigid motion explains their velocities (``predict_max_residual``: squeezing fingers move no
    object);
 5. update at the predicted state. The contacts were computed before the prediction moved the
    object, so the update is the IEKF form linearised at the last posterior: ``h`` at the
-   predicted state is ``h + H (prior ⊖ posterior)`` to first order, no second GJK run. With
-   ``iterations > 1`` the same contact pairs are re-run at each iterate.
+   predicted state is ``h + H (prior ⊖ posterior)`` to first order, no second GJK run. While
+   an update moves the state more than ``iterate_tol_m`` / ``iterate_tol_rad`` (a large error,
+   a deep penetration), the contacts and torque contacts are found again at the update's
+   result and the update redone from the prior there, up to ``iterations`` times (IEKF).
 
 ``rigid`` is the baseline without in-hand localisation: the pose stays at the initial estimate.
 A bounded history (``history_s``) of ``(EkfState, StepInputs)`` is kept for the rollback of
