@@ -302,14 +302,9 @@ def _floor_eigenvalues(P: F64, floor: float) -> F64:
     return 0.5 * (P + P.T)
 
 
-def _delta(a: EkfState, b: EkfState) -> F64:
+def state_delta(a: EkfState, b: EkfState) -> F64:
     """``b ⊖ a``: the error state taking ``a`` to ``b`` (6+m,)."""
     return np.concatenate([fr.local_delta(a.X_PO, b.X_PO), b.bias_rad - a.bias_rad])
-
-
-def state_delta(a: EkfState, b: EkfState) -> F64:
-    """``b ⊖ a``: the error state (6+m,) taking ``a`` to ``b``."""
-    return _delta(a, b)
 
 
 def apply_delta(state: EkfState, delta: ArrayLike, P: ArrayLike) -> EkfState:
@@ -343,7 +338,7 @@ def update_with_info(prior: EkfState, cands: ContactsLike, config: EkfConfig, *,
     # (1) innovation z - h with z = 0, moved to the prior when linearised elsewhere (IEKF)
     r = -meas.h
     if at is not None:
-        r = r - H @ _delta(at, prior)
+        r = r - H @ state_delta(at, prior)
     sig = (np.full(n, config.sigma_contact_m) if sigma_m is None
            else np.asarray(sigma_m, dtype=float))
     if k == 1:
