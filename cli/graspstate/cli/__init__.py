@@ -17,7 +17,7 @@ from graspstate.common.log import setup_logging
 
 # third-party top-level module -> the extra that installs it (pyproject.toml)
 EXTRA_OF = {"mujoco": "sim", "cv2": "vision", "matplotlib": "plots", "coacd": "dev",
-            "trimesh": "dev", "manifold3d": "dev"}
+            "trimesh": "dev", "manifold3d": "dev", "foxglove": "foxglove"}
 
 # command -> (module under graspstate.cli, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -28,6 +28,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("eval", "run the estimator offline on recordings and score it against ground truth"),
     "bench": ("bench", "benchmark the fusion step and offline replay"),
     "service": ("service", "run one pipeline process (what launch spawns)"),
+    "export": ("export", "write recordings and their estimates as an MCAP that Foxglove opens"),
+    "config": ("config", "print the effective configuration (every default, one line on each)"),
 }
 
 
