@@ -39,7 +39,7 @@ def test_defaults_are_peer_without_multicast_scouting() -> None:
 def test_a_config_file_keeps_its_mode_unless_the_flag_says_otherwise(tmp_path: Path) -> None:
     file = tmp_path / "zenoh.json5"
     file.write_text('{ mode: "client", scouting: { multicast: { enabled: true } } }')
-    conf = transport.zenoh_config(parse("--config", str(file)))
+    conf = transport.zenoh_config(parse("--zenoh-config", str(file)))
     assert conf_value(conf, "mode") == "client"
     assert conf_value(conf, "scouting/multicast/enabled") is False  # off unless --cfg
 
@@ -48,7 +48,7 @@ def test_flags_set_mode_endpoints_and_cfg_in_order(tmp_path: Path) -> None:
     file = tmp_path / "zenoh.json5"
     # The file says client and max_links 4; the flags after it win.
     file.write_text('{ mode: "client", transport: { unicast: { max_links: 4 } } }')
-    args = parse("--config", str(file), "--mode", "router",
+    args = parse("--zenoh-config", str(file), "--mode", "router",
                  "--connect", "tcp/127.0.0.1:7001", "--connect", "tcp/127.0.0.1:7002",
                  "--listen", "tcp/127.0.0.1:7003", "--cfg", "transport/unicast/max_links:2",
                  "--cfg", "scouting/multicast/enabled:true", "--namespace", "lab/hand1")

@@ -33,7 +33,7 @@ from __future__ import annotations
 import os
 import warnings
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -53,6 +53,7 @@ from graspstate.common.evaluation import (
     json_value,
 )
 from graspstate.common.messages import SceneInit
+from graspstate.common.progress import Progress
 from graspstate.common.recording import RecordingError, RecordingReader
 
 F64 = NDArray[np.float64]
@@ -234,20 +235,28 @@ def _one_run(path: Path, modes: tuple[Mode, ...], config: EkfConfig | None,
 
 def monte_carlo(paths: Sequence[Path], modes: tuple[Mode, ...], n: int, *, seed: int = 0,
                 config: EkfConfig | None = None, duration_s: float | None = None,
-                jobs: int | None = None) -> list[MonteCarloResult]:
+                jobs: int | None = None, progress: bool = True) -> list[MonteCarloResult]:
     """``n`` draws per recording through every mode, on ``jobs`` processes (default: one per
-    core); one :class:`MonteCarloResult` per recording, in the order given."""
+    core); one :class:`MonteCarloResult` per recording, in the order given. ``progress``: show
+    the runs done on stderr (:mod:`graspstate.common.progress`)."""
     if n < 1:
         raise ValueError(f"the number of Monte Carlo runs is {n}, expected >= 1")
     draws = {Path(p): draw_initial_poses(_scene_of(Path(p)), n, seed) for p in paths}
     tasks = [(p, X) for p, Xs in draws.items() for X in Xs]
     workers = max(1, min(jobs or os.cpu_count() or 1, len(tasks)))
-    if workers == 1:
-        results = [_one_run(p, modes, config, duration_s, X) for p, X in tasks]
-    else:
-        with ProcessPoolExecutor(workers) as pool:
-            futures = [pool.submit(_one_run, p, modes, config, duration_s, X) for p, X in tasks]
-            results = [f.result() for f in futures]
+    with Progress("Monte Carlo", total=len(tasks), enabled=progress) as bar:
+        if workers == 1:
+            results = []
+            for p, X in tasks:
+                results.append(_one_run(p, modes, config, duration_s, X))
+                bar.advance(detail=p.name)
+        else:
+            with ProcessPoolExecutor(workers) as pool:
+                futures = {pool.submit(_one_run, p, modes, config, duration_s, X): p
+                           for p, X in tasks}
+                for done in as_completed(futures):
+                    bar.advance(detail=futures[done].name)
+                results = [f.result() for f in futures]  # in submission order
     out = []
     for i, path in enumerate(draws):
         runs = tuple(results[i * n:(i + 1) * n])

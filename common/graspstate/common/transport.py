@@ -2,10 +2,10 @@
 
 Every service takes the same transport flags (after zenoh-python's ``examples/common``)::
 
-    --mode {peer,client,router}   session mode (default: the --config file's, else peer)
+    --mode {peer,client,router}   session mode (default: the --zenoh-config file's, else peer)
     --connect ENDPOINT            endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)
     --listen ENDPOINT             endpoint to listen on (repeatable)
-    --config FILE                 a Zenoh JSON5 config file, applied first
+    --zenoh-config FILE           a Zenoh JSON5 config file, applied first
     --cfg KEY:VALUE               any config path with a JSON5 value, applied last (repeatable)
     --namespace NS                first key chunk(s) of every key (default graspstate)
 
@@ -60,12 +60,12 @@ def add_transport_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the shared transport flags (see the module docstring) to ``parser``."""
     group = parser.add_argument_group("transport (Zenoh)")
     group.add_argument("--mode", choices=("peer", "client", "router"), default=None,
-                       help="Zenoh session mode (default: the --config file's, else peer)")
+                       help="Zenoh session mode (default: the --zenoh-config file's, else peer)")
     group.add_argument("--connect", metavar="ENDPOINT", action="append", default=[],
                        help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
     group.add_argument("--listen", metavar="ENDPOINT", action="append", default=[],
                        help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)")
-    group.add_argument("--config", metavar="FILE", default=None,
+    group.add_argument("--zenoh-config", metavar="FILE", default=None,
                        help="Zenoh JSON5 config file, applied before the other flags")
     group.add_argument("--cfg", metavar="KEY:VALUE", action="append", default=[],
                        help="config path and JSON5 value, applied last, e.g. "
@@ -76,22 +76,24 @@ def add_transport_arguments(parser: argparse.ArgumentParser) -> None:
 
 def transport_args(
     *, connect: Iterable[str] = (), listen: Iterable[str] = (), mode: str = "peer",
-    namespace: str = DEFAULT_NAMESPACE, config: str | None = None, cfg: Iterable[str] = (),
+    namespace: str = DEFAULT_NAMESPACE, zenoh_config: str | None = None,
+    cfg: Iterable[str] = (),
 ) -> argparse.Namespace:
     """The namespace :func:`add_transport_arguments` would parse, for in-process callers."""
     return argparse.Namespace(mode=mode, connect=list(connect), listen=list(listen),
-                              config=config, cfg=list(cfg), namespace=namespace)
+                              zenoh_config=zenoh_config, cfg=list(cfg),
+                              namespace=namespace)
 
 
 def zenoh_config(args: argparse.Namespace) -> zenoh.Config:
     """A :class:`zenoh.Config` from the transport flags in ``args``.
 
-    Order: ``--config`` file, then mode (``--mode``, else the file's, else peer), endpoints,
+    Order: ``--zenoh-config`` file, then mode (``--mode``, else the file's, else peer), endpoints,
     multicast scouting off, then each ``--cfg``. Raises ValueError naming the flag when a value
-    is rejected (a bad ``--config`` file raises ``zenoh.ZError``).
+    is rejected (a bad ``--zenoh-config`` file raises ``zenoh.ZError``).
     """
-    conf = zenoh.Config.from_file(args.config) if args.config else zenoh.Config()
-    mode = args.mode or (None if args.config else "peer")  # a file's mode stands unless --mode
+    conf = zenoh.Config.from_file(args.zenoh_config) if args.zenoh_config else zenoh.Config()
+    mode = args.mode or (None if args.zenoh_config else "peer")  # the file's mode stands
     if mode is not None:
         _insert(conf, "mode", json.dumps(mode), "--mode")
     if args.connect:

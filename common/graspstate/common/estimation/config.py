@@ -193,35 +193,10 @@ class EkfConfig:
     history_s: float = 2.0  # how long state snapshots are kept for rollback (s)
 
     def __post_init__(self) -> None:
-        positive = ("sigma_pos_rw_m", "sigma_rot_rw_rad", "sigma_contact_m", "sigma_tangent_m",
-                    "sigma_torque_contact_m", "gate_nis", "torque_gate_nis",
-                    "max_distance_m", "history_s", "iterate_tol_m", "iterate_tol_rad")
-        for name in positive:
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"EkfConfig.{name} is {value}, expected a finite number > 0")
-        for name in ("sigma_bias_rw_rad", "motion_noise_frac", "eig_floor", "pinv_damping",
-                     "predict_max_residual", "contact_depth_m", "touch_distance_m",
-                     "force_threshold_N"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0.0):
-                raise ValueError(f"EkfConfig.{name} is {value}, expected a finite number >= 0")
-        if not 0.0 < self.friction_angle_rad < math.pi / 2:
-            raise ValueError(f"EkfConfig.friction_angle_rad is {self.friction_angle_rad}, "
-                             "expected in (0, pi/2)")
-        if self.predict_min_chains < 1:
-            raise ValueError(f"EkfConfig.predict_min_chains is {self.predict_min_chains}, "
-                             "expected >= 1")
-        if self.iterations < 1:
-            raise ValueError(f"EkfConfig.iterations is {self.iterations}, expected >= 1")
-        if self.contact_noise_period_s is not None and not self.contact_noise_period_s > 0.0:
-            raise ValueError(f"EkfConfig.contact_noise_period_s is "
-                             f"{self.contact_noise_period_s}, expected > 0 or None")
-        if self.update_rate_hz is not None and not self.update_rate_hz > 0.0:
-            raise ValueError(f"EkfConfig.update_rate_hz is {self.update_rate_hz}, expected > 0")
-        if not isinstance(self.measurement, MeasurementModel):
-            raise ValueError(f"EkfConfig.measurement is {self.measurement!r}, expected one of "
-                             f"{[m.value for m in MeasurementModel]}")
+        for name, spec in PARAMETERS.items():
+            problem = spec.problem(getattr(self, name))
+            if problem:
+                raise ValueError(f"EkfConfig.{name} is {getattr(self, name)!r}, {problem}")
 
     @property
     def update_period_ns(self) -> int:
@@ -260,3 +235,108 @@ class EkfConfig:
                     raise ValueError(f"EKF parameter {f.name}: {kwargs[f.name]!r} is not a "
                                      f"{type(f.default).__name__}") from None
         return cls(**kwargs)
+
+
+@dataclass(frozen=True, slots=True)
+class ParameterSpec:
+    """What a parameter file may set for one :class:`EkfConfig` field: the section it is listed
+    under (by sensor or stage, as robot_localization groups its parameters), a one-line
+    description (``graspstate config --dump``), its kind and its allowed range."""
+
+    section: str
+    doc: str
+    kind: str  # "float" | "int" | "bool" | "enum"
+    low: float | None = None  # bound on the value (None: unbounded)
+    low_open: bool = False  # True: value > low; False: value >= low
+    high: float | None = None  # value < high
+    optional: bool = False  # None allowed (and what it means is in ``doc``)
+
+    def problem(self, value: Any) -> str:
+        """Why ``value`` is not allowed ("" when it is): wrong type or out of range."""
+        if value is None:
+            return "" if self.optional else "expected a value, not null"
+        if self.kind == "enum":
+            ok = isinstance(value, MeasurementModel)
+            return "" if ok else f"expected one of {[m.value for m in MeasurementModel]}"
+        if self.kind == "bool":
+            return "" if isinstance(value, bool) else "expected true or false"
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            return f"expected {'an integer' if self.kind == 'int' else 'a number'}"
+        if self.kind == "int" and not isinstance(value, int):
+            return "expected an integer"
+        if not math.isfinite(value):
+            return "expected a finite number"
+        if self.low is not None and (value <= self.low if self.low_open else value < self.low):
+            return f"expected {'>' if self.low_open else '>='} {self.low:g}{self._high_text()}"
+        if self.high is not None and not value < self.high:
+            return f"expected < {self.high:g}"
+        return ""
+
+    def _high_text(self) -> str:
+        return f" and < {self.high:g}" if self.high is not None else ""
+
+    def range_text(self) -> str:
+        """The allowed values in words, e.g. ``> 0`` or ``>= 1 or null``."""
+        if self.kind == "enum":
+            text = " | ".join(m.value for m in MeasurementModel)
+        elif self.kind == "bool":
+            text = "true | false"
+        elif self.low is None:
+            text = "any number"
+        else:
+            text = f"{'>' if self.low_open else '>='} {self.low:g}{self._high_text()}"
+        return text + (" or null" if self.optional else "")
+
+
+def _pos(section: str, doc: str, optional: bool = False) -> ParameterSpec:
+    return ParameterSpec(section, doc, "float", low=0.0, low_open=True, optional=optional)
+
+
+def _nonneg(section: str, doc: str) -> ParameterSpec:
+    return ParameterSpec(section, doc, "float", low=0.0)
+
+
+# Every EkfConfig field, once: section, one-line description, type and range. The comments in the
+# class say why each default is what it is; a test checks this table against the fields.
+PARAMETERS: Mapping[str, ParameterSpec] = {
+    "sigma_pos_rw_m": _pos("process_noise", "object position random walk (m/sqrt(s))"),
+    "sigma_rot_rw_rad": _pos("process_noise", "object rotation random walk (rad/sqrt(s))"),
+    "sigma_bias_rw_rad": _nonneg("process_noise", "joint-bias random walk (rad/sqrt(s))"),
+    "motion_noise_frac": _nonneg("process_noise",
+                                 "prediction std per unit of predicted motion (fraction)"),
+    "measurement": ParameterSpec("joints", "contact rows: full (normal + tangents) or normal",
+                                 "enum"),
+    "sigma_contact_m": _pos("joints", "std of a contact's normal row c_f - c_o = 0 (m)"),
+    "sigma_tangent_m": _pos("joints", "std of a contact's tangential rows, full only (m)"),
+    "contact_depth_m": _nonneg("joints", "depth a touching link sits in the object (m)"),
+    "touch_distance_m": _nonneg("joints", "gap below which a link counts as touching (m)"),
+    "gate_nis": _pos("joints", "Mahalanobis gate per kinematic contact (NIS)"),
+    "max_distance_m": _pos("joints", "GJK candidate pairs within this distance (m)"),
+    "contact_noise_period_s": _pos(
+        "joints", "contact noise holds per this interval (s); null: per update", optional=True),
+    "sigma_torque_contact_m": _pos("torque", "std of a torque contact with a gap (m)"),
+    "torque_gate_nis": _pos("torque", "Mahalanobis gate per torque contact with a gap (NIS)"),
+    "friction_angle_rad": ParameterSpec("torque", "friction cone half-angle (rad)", "float",
+                                        low=0.0, low_open=True, high=math.pi / 2),
+    "force_threshold_N": _nonneg("torque", "smallest accepted torque-contact force (N)"),
+    "torque_nearest_per_chain": ParameterSpec(
+        "torque", "only the nearest non-touching candidate per finger is a torque candidate",
+        "bool"),
+    "torque_kinematic_first": ParameterSpec(
+        "torque", "touching links explain the torques first, gaps get the rest", "bool"),
+    "iterations": ParameterSpec("update", "most IEKF iterations per fusion step", "int", low=1),
+    "iterate_tol_m": _pos("update", "iterate again while an update moves farther (m)"),
+    "iterate_tol_rad": _pos("update", "iterate again while an update turns farther (rad)"),
+    "eig_floor": _nonneg("update", "smallest eigenvalue kept in P (m^2, rad^2)"),
+    "pinv_damping": _nonneg("update", "Tikhonov damping of the grasp matrix pseudo-inverse (m^2)"),
+    "predict_min_penetration_m": ParameterSpec(
+        "prediction", "kinematic contacts drive the prediction deeper than this (m)", "float",
+        low=None),
+    "predict_min_chains": ParameterSpec(
+        "prediction", "fewest touching fingers for a predicted object motion", "int", low=1),
+    "predict_max_residual": _nonneg(
+        "prediction", "no motion predicted above this unexplained contact-velocity fraction"),
+    "update_rate_hz": _pos("stepping", "fusion rate (Hz); null: every joint state",
+                           optional=True),
+    "history_s": _pos("stepping", "how long state snapshots are kept for rollback (s)"),
+}
