@@ -64,9 +64,9 @@ def static_recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def _scene(path: Path) -> SceneInit:
-    from graspstate.common.monte_carlo import _scene_of
+    from graspstate.common.recording import read_scene_init
 
-    return _scene_of(path)
+    return read_scene_init(path)
 
 
 def test_draws_follow_the_stated_covariance(static_recording: Path) -> None:

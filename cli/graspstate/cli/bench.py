@@ -111,9 +111,8 @@ def time_apriltag_detection(path: Path, max_images: int = 250) -> dict[str, Any]
     """Median and p99 (ms) of ``AprilTagDetector.detect`` (tag36h11, default settings) per
     camera image of the recording ``path`` (up to ``max_images``, each decoded by cv2 to grey
     first, not timed), with the image size and the mean number of tags found."""
-    import cv2  # the vision extra: imported only when this row runs
-
     from graspstate.common.vision.apriltag import AprilTagDetector
+    from graspstate.common.vision.pixels import image_pixels  # the vision extra: this row only
 
     images = []
     with RecordingReader(path) as reader:
@@ -121,9 +120,7 @@ def time_apriltag_detection(path: Path, max_images: int = 250) -> dict[str, Any]
             msg = rec.message
             if not isinstance(msg, Image) or msg.encoding not in ("jpeg", "png"):
                 continue
-            gray = cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_GRAYSCALE)
-            if gray is not None:
-                images.append(gray)
+            images.append(image_pixels(msg, gray=True))
             if len(images) >= max_images:
                 break
     if not images:

@@ -25,12 +25,18 @@ counting the torque contacts it accepts on links that do not touch
 (:mod:`graspstate.common.torque_audit`; ``--json``: ``{"torque_audit": [...]}``).
 ``--record OUT.mcap`` writes every mode's estimates (key ``graspstate/eval/<mode>/estimate``) and
 the ground truth; with several recordings, one file each: ``OUT-<recording stem>.mcap``.
+``--config FILE``: the ``estimator`` section of a YAML configuration file
+(:mod:`graspstate.common.config_file`) replaces the EKF defaults; ``--param`` overrides it.
+``--hand URDF|NAME`` and ``--object NAME|DIR`` replace the models the recording's SceneInit
+names (e.g. a recording of another robot whose URDF lives elsewhere on this PC).
+Several recordings: a progress line per recording on stderr (a bar on a terminal).
 Exit status: 0, or 2 for a recording that cannot be read or bad arguments (one line on stderr).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -39,6 +45,7 @@ from pathlib import Path
 import yaml
 
 from graspstate.cli import MissingExtraError
+from graspstate.common.config_file import ConfigError, load_config
 from graspstate.common.estimation.config import EkfConfig
 from graspstate.common.estimation.estimator import Mode
 from graspstate.common.evaluation import (
@@ -48,7 +55,10 @@ from graspstate.common.evaluation import (
     evaluate_recording,
 )
 from graspstate.common.log import get_logger
+from graspstate.common.models.hand import HandModel, resolve_hand_urdf
+from graspstate.common.models.objects import ObjectModel
 from graspstate.common.monte_carlo import MonteCarloResult, monte_carlo
+from graspstate.common.progress import Progress
 from graspstate.common.recording import RecordingWriter
 from graspstate.common.torque_audit import audit_torque_contacts
 
@@ -65,8 +75,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="write the estimates and the ground truth to OUT.mcap")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="only the first S seconds of each recording")
+    parser.add_argument("--config", type=Path, default=None, metavar="FILE",
+                        help="YAML configuration file: its estimator section replaces the EKF "
+                             "defaults (graspstate config --dump shows the keys)")
     parser.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
                         help="override an EKF parameter (see graspstate.common.estimation.config)")
+    parser.add_argument("--hand", default=None, metavar="URDF|NAME",
+                        help="hand model instead of the one the recording names")
+    parser.add_argument("--object", default=None, metavar="NAME|DIR",
+                        help="object model instead of the one the recording names")
     parser.add_argument("--monte-carlo", type=int, default=None, metavar="N",
                         help="N initial estimates drawn from each recording's stated initial "
                              "covariance, every mode on each: statistics instead of one run")
@@ -94,9 +111,11 @@ def parse_modes(text: str) -> tuple[Mode, ...]:
     return modes
 
 
-def parse_params(items: list[str]) -> EkfConfig:
-    """An :class:`EkfConfig` with ``KEY=VALUE`` overrides (values parsed as YAML scalars)."""
-    values = {}
+def parse_params(items: list[str], base: EkfConfig | None = None) -> EkfConfig:
+    """``base`` (default: the defaults) with ``KEY=VALUE`` overrides (values parsed as YAML
+    scalars)."""
+    values: dict[str, object] = {} if base is None else {
+        f.name: getattr(base, f.name) for f in dataclasses.fields(base)}
     for item in items:
         key, sep, value = item.partition("=")
         if not sep:
@@ -105,17 +124,33 @@ def parse_params(items: list[str]) -> EkfConfig:
     return EkfConfig.from_mapping(values)
 
 
+def _models(args: argparse.Namespace, path: Path) -> tuple[HandModel, ObjectModel] | None:
+    """The ``--hand`` / ``--object`` replacements (the other from the recording), or None."""
+    if args.hand is None and args.object is None:
+        return None
+    from graspstate.common.evaluation import load_models
+    from graspstate.common.recording import read_scene_init
+
+    hand, obj = load_models(read_scene_init(path))
+    if args.hand is not None:
+        hand = HandModel.from_urdf(resolve_hand_urdf(args.hand))
+    if args.object is not None:
+        obj = ObjectModel.load(args.object)
+    return hand, obj
+
+
 def _record_path(out: Path, recording: Path, several: bool) -> Path:
     return out.with_name(f"{out.stem}-{recording.stem}{out.suffix}") if several else out
 
 
 def _evaluate(path: Path, modes: tuple[Mode, ...], config: EkfConfig, args: argparse.Namespace,
               several: bool) -> RecordingResult:
+    models = _models(args, path)
     if args.record is None:
-        return evaluate_recording(path, modes, config, duration_s=args.duration)
+        return evaluate_recording(path, modes, config, duration_s=args.duration, models=models)
     with RecordingWriter(_record_path(args.record, path, several)) as writer:
         return evaluate_recording(
-            path, modes, config, duration_s=args.duration,
+            path, modes, config, duration_s=args.duration, models=models,
             sink=lambda mode, est: writer.write(estimate_key(mode), est),
             truth_sink=writer.write)
 
@@ -228,7 +263,8 @@ def _write_plots(folder: Path, results: list[MonteCarloResult] | list[RecordingR
 def run(args: argparse.Namespace) -> int:
     try:
         modes = parse_modes(args.modes)
-        config = parse_params(args.param)
+        base = load_config(args.config).estimator if args.config is not None else None
+        config = parse_params(args.param, base)
         if args.monte_carlo is not None and args.monte_carlo < 1:
             raise ValueError(f"--monte-carlo {args.monte_carlo}: expected N >= 1")
         if args.jobs is not None and args.jobs < 1:
@@ -239,6 +275,9 @@ def run(args: argparse.Namespace) -> int:
             require_matplotlib()  # before the runs, not after them
             if args.plots.exists() and not args.plots.is_dir():
                 raise ValueError(f"--plots {args.plots}: not a directory")
+    except ConfigError as exc:
+        print(f"graspstate eval: {exc}", file=sys.stderr)
+        return 2
     except ValueError as exc:
         print(f"graspstate eval: {exc}", file=sys.stderr)
         return 2
@@ -251,14 +290,16 @@ def run(args: argparse.Namespace) -> int:
         return _run_monte_carlo(args, modes, config)
     several = len(args.recordings) > 1
     results = []
-    for path in args.recordings:
-        try:
-            results.append(_evaluate(path, modes, config, args, several))
-        except (ValueError, OSError) as exc:  # RecordingError, MessageError, model files
-            log.debug("evaluating %s failed", path, exc_info=True)
-            text = str(exc) if str(path) in str(exc) else f"{path}: {exc}"
-            print(f"graspstate eval: {text}".replace("\n", " "), file=sys.stderr)
-            return 2
+    with Progress("eval", total=len(args.recordings), enabled=several) as bar:
+        for path in args.recordings:
+            try:
+                results.append(_evaluate(path, modes, config, args, several))
+            except (ValueError, OSError) as exc:  # RecordingError, MessageError, model files
+                log.debug("evaluating %s failed", path, exc_info=True)
+                text = str(exc) if str(path) in str(exc) else f"{path}: {exc}"
+                print(f"graspstate eval: {text}".replace("\n", " "), file=sys.stderr)
+                return 2
+            bar.advance(detail=path.name)
     plots = _write_plots(args.plots, results) if args.plots is not None else []
     if args.json:
         report = {"recordings": [r.to_json() for r in results]}

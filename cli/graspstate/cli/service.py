@@ -2,20 +2,33 @@
 
 Each service is the module ``graspstate.services.<NAME>.service`` with ``add_arguments(parser)``
 and ``run(args) -> int``; every service also takes the shared transport flags
-(:mod:`graspstate.common.transport`). A service module is imported only when that service runs,
-so a missing optional dependency of one service cannot break the others;
-``graspstate service NAME --help`` shows its flags.
+(:mod:`graspstate.common.transport`) and ``--config FILE``, a YAML file
+(:mod:`graspstate.common.config_file`) whose ``transport`` section and ``services.<NAME>``
+section become the defaults of those flags (a flag on the command line still wins); its
+``estimator`` section is checked and handed to the service as ``args.estimator_config``. A bad
+file stops the service before it starts, with one line naming the file and the key. A service
+module is imported only when that service runs, so a missing optional dependency of one
+service cannot break the others; ``graspstate service NAME --help`` shows its flags.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
-from collections.abc import Sequence
+import sys
+from collections.abc import Callable, Sequence
 
 import zenoh
 
 from graspstate.common import transport
+from graspstate.common.config_file import (
+    ConfigError,
+    GraspstateConfig,
+    apply_section,
+    config_flag_value,
+    load_config,
+    settable_actions,
+)
 from graspstate.common.log import get_logger
 
 log = get_logger("service")
@@ -25,6 +38,7 @@ log = get_logger("service")
 SERVICES: dict[str, str] = {
     "player": "publish an MCAP recording onto Zenoh with its original timing",
     "recorder": "record every key under the namespace to MCAP",
+    "foxglove": "serve the pipeline's messages to Foxglove (WebSocket, Foxglove schemas)",
 }
 
 
@@ -54,10 +68,40 @@ class _ServiceParser(argparse.ArgumentParser):
                 if not (exc.name or "").startswith(f"graspstate.services.{self.service_name}"):
                     raise  # a dependency of the service is missing: show the real error
                 self.error(f"service `{self.service_name}` is not available in this build")
+            own = set(settable_actions(_probe(module.add_arguments)))
             module.add_arguments(self)
             transport.add_transport_arguments(self)
-            self.set_defaults(_service_run=module.run)
+            self.add_argument("--config", metavar="FILE", default=None,
+                              help="YAML configuration file (graspstate config --dump shows "
+                                   "its keys); the command line wins over it")
+            self.set_defaults(_service_run=module.run, estimator_config=None)
+            argv = list(sys.argv[1:] if args is None else args)
+            self._apply_config(config_flag_value(argv), own)
         return super().parse_known_args(args, namespace)
+
+    def _apply_config(self, path: str | None, own: set[str]) -> None:
+        """The file's ``transport`` and ``services.<name>`` sections as this parser's defaults."""
+        if path is None:
+            return
+        try:
+            config: GraspstateConfig = load_config(path)
+            actions = settable_actions(self)
+            transport_keys = set(settable_actions(_probe(transport.add_transport_arguments)))
+            apply_section(self, config.transport, config.source, "transport",
+                          allowed={k: a for k, a in actions.items() if k in transport_keys})
+            apply_section(self, config.services.get(self.service_name, {}), config.source,
+                          f"services.{self.service_name}",
+                          allowed={k: a for k, a in actions.items() if k in own})
+        except ConfigError as exc:  # one line, no usage: the command line was not at fault
+            self.exit(2, f"{self.prog}: {exc}\n")
+        self.set_defaults(estimator_config=config.estimator)
+
+
+def _probe(add: Callable[[argparse.ArgumentParser], None]) -> argparse.ArgumentParser:
+    """A scratch parser with only the options ``add`` defines (to tell whose a key is)."""
+    parser = argparse.ArgumentParser(add_help=False)
+    add(parser)
+    return parser
 
 
 def build_service_parser(name: str) -> argparse.ArgumentParser:

@@ -54,7 +54,7 @@ from graspstate.common.evaluation import (
 )
 from graspstate.common.messages import SceneInit
 from graspstate.common.progress import Progress
-from graspstate.common.recording import RecordingError, RecordingReader
+from graspstate.common.recording import read_scene_init
 
 F64 = NDArray[np.float64]
 F32 = NDArray[np.float32]
@@ -219,15 +219,6 @@ class MonteCarloResult:
         return tuple(error_bands(runs) for runs in per_mode if any(len(r.series) for r in runs))
 
 
-def _scene_of(path: Path) -> SceneInit:
-    with RecordingReader(path) as reader:
-        keys = [c.key for c in reader.channels() if c.key.endswith("scene/init")]
-        scene = reader.first(keys[0]) if len(keys) == 1 else None
-    if not isinstance(scene, SceneInit):
-        raise RecordingError(f"{path}: no single `.../scene/init` channel with a SceneInit")
-    return scene
-
-
 def _one_run(path: Path, modes: tuple[Mode, ...], config: EkfConfig | None,
              duration_s: float | None, X_PO_init: F64) -> RecordingResult:
     return evaluate_recording(path, modes, config, duration_s=duration_s, X_PO_init=X_PO_init)
@@ -241,7 +232,7 @@ def monte_carlo(paths: Sequence[Path], modes: tuple[Mode, ...], n: int, *, seed:
     the runs done on stderr (:mod:`graspstate.common.progress`)."""
     if n < 1:
         raise ValueError(f"the number of Monte Carlo runs is {n}, expected >= 1")
-    draws = {Path(p): draw_initial_poses(_scene_of(Path(p)), n, seed) for p in paths}
+    draws = {Path(p): draw_initial_poses(read_scene_init(Path(p)), n, seed) for p in paths}
     tasks = [(p, X) for p, Xs in draws.items() for X in Xs]
     workers = max(1, min(jobs or os.cpu_count() or 1, len(tasks)))
     with Progress("Monte Carlo", total=len(tasks), enabled=progress) as bar:

@@ -45,6 +45,7 @@ from graspstate.common.messages import (
     MESSAGE_TYPES,
     Message,
     MessageError,
+    SceneInit,
     decode,
     encode,
     type_for_key,
@@ -455,3 +456,14 @@ class RecordingReader:
         for rec in self.messages(keys=[key]):
             return rec.message
         return None
+
+
+def read_scene_init(path: Path | str) -> SceneInit:
+    """The SceneInit of the recording at ``path``: the single ``.../scene/init`` channel's first
+    message. :class:`RecordingError` naming the file when there is none, or several."""
+    with RecordingReader(path) as reader:
+        keys = [c.key for c in reader.channels() if c.key.endswith("scene/init")]
+        scene = reader.first(keys[0]) if len(keys) == 1 else None
+    if not isinstance(scene, SceneInit):
+        raise RecordingError(f"{path}: no single `.../scene/init` channel with a SceneInit")
+    return scene
