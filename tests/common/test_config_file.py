@@ -134,3 +134,16 @@ def test_config_command_dumps_defaults_and_rejects_an_unknown_service(
     assert main(["config", "--dump", "--config", str(bad)]) == 2
     err = capsys.readouterr().err
     assert "services.plyer: unknown service" in err and str(bad) in err
+
+
+def test_readme_example_is_a_valid_file(tmp_path: Path) -> None:
+    """The configuration file shown in the README loads as it stands."""
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    blocks = [b.split("```", 1)[0] for b in readme.split("```yaml\n")[1:]]
+    examples = [b for b in blocks if b.startswith("estimator:")]
+    assert examples, "the README shows no configuration file"
+    for text in examples:
+        path = tmp_path / "readme.yaml"
+        path.write_text(text)
+        config = load_config(path)
+        assert config.services and config.transport
