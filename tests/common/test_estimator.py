@@ -107,9 +107,8 @@ def test_rigid_keeps_the_initial_estimate(gripper) -> None:
 
 
 def test_reserved_and_unknown_modes_raise_clear_errors(gripper) -> None:
-    for mode in ("joints+torque+apriltag", "joints+torque+features"):
-        with pytest.raises(ValueError, match="camera features"):
-            _filter(gripper, mode)
+    with pytest.raises(ValueError, match="extracted camera features"):
+        _filter(gripper, "joints+torque+features")
     with pytest.raises(ValueError, match="unknown mode 'torque'"):
         Mode.parse("torque")
 

@@ -50,6 +50,7 @@ from graspstate.common.estimation.config import EkfConfig
 from graspstate.common.estimation.estimator import Mode
 from graspstate.common.evaluation import (
     DEFAULT_MODES,
+    DEFAULT_VISION_LATENCY_MS,
     RecordingResult,
     estimate_key,
     evaluate_recording,
@@ -80,6 +81,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "defaults (graspstate config --dump shows the keys)")
     parser.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
                         help="override an EKF parameter (see graspstate.common.estimation.config)")
+    parser.add_argument("--vision-latency-ms", type=float, default=DEFAULT_VISION_LATENCY_MS,
+                        metavar="MS", help="camera modes: feature sets reach the estimator this "
+                        "long after their image's capture and are fused by rollback (default: "
+                        "%(default)s, the measured median of AprilTag detection, rounded up)")
     parser.add_argument("--hand", default=None, metavar="URDF|NAME",
                         help="hand model instead of the one the recording names")
     parser.add_argument("--object", default=None, metavar="NAME|DIR",
@@ -107,7 +112,8 @@ def parse_modes(text: str) -> tuple[Mode, ...]:
         raise ValueError("--modes is empty")
     missing = [m.value for m in modes if not m.implemented]
     if missing:
-        raise ValueError(f"modes {missing} need camera features, not fused by this build yet")
+        raise ValueError(f"modes {missing} need extracted camera features, not made by this "
+                         "build yet")
     return modes
 
 
@@ -147,10 +153,12 @@ def _evaluate(path: Path, modes: tuple[Mode, ...], config: EkfConfig, args: argp
               several: bool) -> RecordingResult:
     models = _models(args, path)
     if args.record is None:
-        return evaluate_recording(path, modes, config, duration_s=args.duration, models=models)
+        return evaluate_recording(path, modes, config, duration_s=args.duration, models=models,
+                                  vision_latency_ms=args.vision_latency_ms)
     with RecordingWriter(_record_path(args.record, path, several)) as writer:
         return evaluate_recording(
             path, modes, config, duration_s=args.duration, models=models,
+            vision_latency_ms=args.vision_latency_ms,
             sink=lambda mode, est: writer.write(estimate_key(mode), est),
             truth_sink=writer.write)
 
@@ -210,7 +218,8 @@ def _run_monte_carlo(args: argparse.Namespace, modes: tuple[Mode, ...],
     t0 = time.perf_counter()
     try:
         results = monte_carlo(args.recordings, modes, args.monte_carlo, seed=args.mc_seed,
-                              config=config, duration_s=args.duration, jobs=args.jobs)
+                              config=config, duration_s=args.duration, jobs=args.jobs,
+                              vision_latency_ms=args.vision_latency_ms)
     except (ValueError, OSError) as exc:
         print(f"graspstate eval: {exc}".replace("\n", " "), file=sys.stderr)
         return 2

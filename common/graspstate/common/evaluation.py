@@ -45,7 +45,7 @@ from graspstate.common.estimation.config import EkfConfig
 from graspstate.common.estimation.estimator import GraspEKF, Mode
 from graspstate.common.log import get_logger
 from graspstate.common.messages import GraspEstimate, GroundTruth, JointState, Pose, SceneInit
-from graspstate.common.models.hand import DEFAULT_HAND_URDF, HandModel
+from graspstate.common.models.hand import HandModel, resolve_hand_urdf
 from graspstate.common.models.objects import ObjectModel
 from graspstate.common.recording import RecordingError, RecordingReader
 
@@ -53,6 +53,10 @@ F64 = NDArray[np.float64]
 log = get_logger("evaluation")
 
 DEFAULT_MODES: tuple[Mode, ...] = (Mode.RIGID, Mode.JOINTS, Mode.JOINTS_TORQUE)
+# How late a feature set reaches the estimator after its image's capture, offline (ms): the
+# median AprilTag detection time of a shipped image on the 2-core machine of the project
+# (`graspstate bench`: 25-30 ms), rounded up for the image transfer.
+DEFAULT_VISION_LATENCY_MS = 40.0
 
 
 def estimate_key(mode: Mode, namespace: str = "graspstate") -> str:
@@ -246,22 +250,45 @@ def find_key(keys: Sequence[str], suffix: str, path: Path | str = "") -> str:
 def load_models(scene: SceneInit) -> tuple[HandModel, ObjectModel]:
     """The hand and object models that ``scene`` names.
 
-    Hand: the project hand when the id names its URDF file (``graspstate_hand.urdf``, with any
-    folder, as the simulator writes it) or its stem; otherwise a URDF path (absolute, or relative
-    to the working directory). Object: a shipped name or an object directory.
+    Hand (:func:`~graspstate.common.models.hand.resolve_hand_urdf`): a shipped hand by its URDF
+    file name or stem (``graspstate_hand.urdf`` with any folder, as the simulator writes it,
+    ``tripod3``), otherwise a URDF path (absolute, or relative to the working directory).
+    Object: a shipped name, an object directory or a user-data object name
+    (:meth:`ObjectModel.load`).
     """
-    path = Path(scene.hand_model)
-    if path.name == DEFAULT_HAND_URDF.name or scene.hand_model == DEFAULT_HAND_URDF.stem:
-        hand = HandModel.from_urdf(DEFAULT_HAND_URDF)
-    elif path.suffix == ".urdf" and path.is_file():
-        hand = HandModel.from_urdf(path)
-    else:
-        raise RecordingError(f"hand model {scene.hand_model!r} is neither the project hand "
-                             f"({DEFAULT_HAND_URDF.name}) nor an existing URDF file")
-    return hand, ObjectModel.load(scene.object_model)
+    try:
+        urdf = resolve_hand_urdf(scene.hand_model)
+    except FileNotFoundError as exc:
+        raise RecordingError(f"hand model {scene.hand_model!r}: {exc}") from None
+    return HandModel.from_urdf(urdf), ObjectModel.load(scene.object_model)
 
 
 EstimateSink = Callable[[Mode, GraspEstimate], None]
+
+
+class _FeatureFeed:
+    """Feature sets in arrival order, handed out as the joint-state clock passes them."""
+
+    def __init__(self, sets: Sequence[Any]) -> None:
+        self._sets = sorted(sets, key=lambda s: s.arrival_ns)
+        self._next = 0
+
+    def until(self, stamp_ns: int) -> list[Any]:
+        start = self._next
+        while self._next < len(self._sets) and self._sets[self._next].arrival_ns <= stamp_ns:
+            self._next += 1
+        return self._sets[start:self._next]
+
+
+def _feature_feed(path: Path, obj: ObjectModel, modes: Sequence[Mode], latency_ms: float,
+                  end_ns: int | None) -> _FeatureFeed:
+    if not any(m.uses_vision for m in modes):
+        return _FeatureFeed([])
+    from graspstate.common.vision.recorded_features import cached_tag_feature_sets
+
+    if latency_ms < 0:
+        raise ValueError(f"vision latency {latency_ms} ms: expected >= 0")
+    return _FeatureFeed(cached_tag_feature_sets(path, obj, round(latency_ms * 1e6), end_ns).sets)
 
 
 def evaluate_recording(path: Path | str, modes: Sequence[Mode] = DEFAULT_MODES,
@@ -269,13 +296,16 @@ def evaluate_recording(path: Path | str, modes: Sequence[Mode] = DEFAULT_MODES,
                        duration_s: float | None = None, sink: EstimateSink | None = None,
                        truth_sink: Callable[[str, GroundTruth], None] | None = None,
                        models: tuple[HandModel, ObjectModel] | None = None,
-                       X_PO_init: F64 | None = None) -> RecordingResult:
+                       X_PO_init: F64 | None = None,
+                       vision_latency_ms: float = DEFAULT_VISION_LATENCY_MS) -> RecordingResult:
     """Run every mode over ``path`` and score it: up to ``end_ns``, or over the first
     ``duration_s`` seconds of joint states, if given. ``X_PO_init`` (4, 4) replaces the
     recording's initial estimate (its standard deviations stay), e.g. for a Monte Carlo draw.
 
     ``sink(mode, estimate)`` receives every estimate, ``truth_sink(key, gt)`` every ground truth,
-    in time order (for ``--record``). ``models`` = (hand, obj) skips loading them. Raises
+    in time order (for ``--record``). ``models`` = (hand, obj) skips loading them. Camera modes
+    get the feature sets of the recording's images, each handed over ``vision_latency_ms`` after
+    its capture (:mod:`graspstate.common.vision.recorded_features`). Raises
     :class:`~graspstate.common.recording.RecordingError` for unreadable or incomplete recordings.
     """
     path = Path(path)
@@ -302,6 +332,7 @@ def evaluate_recording(path: Path | str, modes: Sequence[Mode] = DEFAULT_MODES,
     wall = dict.fromkeys(modes, 0.0)
     truth = Track()
     first_js = last_js = None
+    feed = _feature_feed(path, obj, modes, vision_latency_ms, end_ns)
     for rec in reader.messages(keys=[js_key, gt_key], end_ns=end_ns):
         msg = rec.message
         if isinstance(msg, GroundTruth):
@@ -313,6 +344,9 @@ def evaluate_recording(path: Path | str, modes: Sequence[Mode] = DEFAULT_MODES,
             continue
         first_js = msg.stamp_ns if first_js is None else first_js
         last_js = msg.stamp_ns
+        # sets that have arrived by this joint state: fused after it (a set stamped at this
+        # very stamp then goes after it, where a rollback would place it too)
+        arrived = feed.until(msg.stamp_ns)
         for m, f in filters.items():
             t0 = time.perf_counter()
             if sink is None:  # the scores read the state: no GraspEstimate messages to build
@@ -321,6 +355,9 @@ def evaluate_recording(path: Path | str, modes: Sequence[Mode] = DEFAULT_MODES,
             else:
                 est = f.step(msg)
                 accepted = est is not None
+            if m.uses_vision:
+                for fs in arrived:
+                    f.fuse_features(fs.camera, fs.features)
             wall[m] += time.perf_counter() - t0
             if not accepted:
                 continue

@@ -46,6 +46,7 @@ from graspstate.common import frames as fr
 from graspstate.common.estimation.config import EkfConfig
 from graspstate.common.estimation.estimator import Mode
 from graspstate.common.evaluation import (
+    DEFAULT_VISION_LATENCY_MS,
     ErrorSeries,
     ModeResult,
     RecordingResult,
@@ -220,13 +221,15 @@ class MonteCarloResult:
 
 
 def _one_run(path: Path, modes: tuple[Mode, ...], config: EkfConfig | None,
-             duration_s: float | None, X_PO_init: F64) -> RecordingResult:
-    return evaluate_recording(path, modes, config, duration_s=duration_s, X_PO_init=X_PO_init)
+             duration_s: float | None, X_PO_init: F64, vision_latency_ms: float) -> RecordingResult:
+    return evaluate_recording(path, modes, config, duration_s=duration_s, X_PO_init=X_PO_init,
+                              vision_latency_ms=vision_latency_ms)
 
 
 def monte_carlo(paths: Sequence[Path], modes: tuple[Mode, ...], n: int, *, seed: int = 0,
                 config: EkfConfig | None = None, duration_s: float | None = None,
-                jobs: int | None = None, progress: bool = True) -> list[MonteCarloResult]:
+                jobs: int | None = None, progress: bool = True,
+                vision_latency_ms: float = DEFAULT_VISION_LATENCY_MS) -> list[MonteCarloResult]:
     """``n`` draws per recording through every mode, on ``jobs`` processes (default: one per
     core); one :class:`MonteCarloResult` per recording, in the order given. ``progress``: show
     the runs done on stderr (:mod:`graspstate.common.progress`)."""
@@ -239,12 +242,12 @@ def monte_carlo(paths: Sequence[Path], modes: tuple[Mode, ...], n: int, *, seed:
         if workers == 1:
             results = []
             for p, X in tasks:
-                results.append(_one_run(p, modes, config, duration_s, X))
+                results.append(_one_run(p, modes, config, duration_s, X, vision_latency_ms))
                 bar.advance(detail=p.name)
         else:
             with ProcessPoolExecutor(workers) as pool:
-                futures = {pool.submit(_one_run, p, modes, config, duration_s, X): p
-                           for p, X in tasks}
+                futures = {pool.submit(_one_run, p, modes, config, duration_s, X,
+                                       vision_latency_ms): p for p, X in tasks}
                 for done in as_completed(futures):
                     bar.advance(detail=futures[done].name)
                 results = [f.result() for f in futures]  # in submission order

@@ -72,9 +72,12 @@ import enum
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from graspstate.common.estimation.torque import TorqueConfig
+
+if TYPE_CHECKING:  # pixel_update imports the EKF, which imports this module
+    from graspstate.common.estimation.pixel_update import PixelUpdateConfig
 
 
 class MeasurementModel(enum.Enum):
@@ -188,6 +191,18 @@ class EkfConfig:
     contact_noise_period_s: float | None = 0.2
 
 
+    # --- vision (graspstate.common.estimation.pixel_update) ----------------------------------
+    # std of a feature's pixel (px). Not the detector's sub-pixel noise: the camera's X_PC is
+    # calibrated to a few mm / a few tenths of a degree, which puts AprilTag corners 3.6-6.2 px
+    # (median) off their projection at the true pose on the shipped recordings, the same in
+    # every image; 6 px covers the median of that.
+    sigma_pixel_px: float = 6.0
+    pixel_gate_nis: float = 13.8  # chi-square(2) at 0.999: a feature's 2x2 innovation gate
+    min_features_per_image: int = 4  # fewer after the gate: the image is skipped
+    # Features older than the history (history_s) are dropped; newer than the newest joint
+    # state by more than this are rejected as stamped in the future (s).
+    future_tolerance_s: float = 0.05
+
     # --- stepping ----------------------------------------------------------------------------
     update_rate_hz: float | None = 25.0  # fusion rate (Hz); None = every joint state
     history_s: float = 2.0  # how long state snapshots are kept for rollback (s)
@@ -211,6 +226,14 @@ class EkfConfig:
                             nearest_per_chain=self.torque_nearest_per_chain,
                             touch_distance_m=self.touch_distance_m,
                             kinematic_first=self.torque_kinematic_first)
+
+    def pixel_config(self) -> PixelUpdateConfig:
+        """The visual update's parameters (:mod:`graspstate.common.estimation.pixel_update`)."""
+        from graspstate.common.estimation.pixel_update import PixelUpdateConfig
+
+        return PixelUpdateConfig(sigma_px=self.sigma_pixel_px, gate_nis=self.pixel_gate_nis,
+                                 min_features=self.min_features_per_image,
+                                 iterations=self.iterations, eig_floor=self.eig_floor)
 
     def replace(self, **changes: Any) -> EkfConfig:
         """A copy with some fields changed (validated again)."""
@@ -336,6 +359,12 @@ PARAMETERS: Mapping[str, ParameterSpec] = {
         "prediction", "fewest touching fingers for a predicted object motion", "int", low=1),
     "predict_max_residual": _nonneg(
         "prediction", "no motion predicted above this unexplained contact-velocity fraction"),
+    "sigma_pixel_px": _pos("vision", "std of a feature's pixel, calibration error included (px)"),
+    "pixel_gate_nis": _pos("vision", "Mahalanobis gate per feature (NIS, 2 dof)"),
+    "min_features_per_image": ParameterSpec(
+        "vision", "fewest features left after the gate for an image to be fused", "int", low=1),
+    "future_tolerance_s": _nonneg(
+        "vision", "features stamped later than the newest joint state by more: rejected (s)"),
     "update_rate_hz": _pos("stepping", "fusion rate (Hz); null: every joint state",
                            optional=True),
     "history_s": _pos("stepping", "how long state snapshots are kept for rollback (s)"),

@@ -364,6 +364,18 @@ def update_with_info(prior: EkfState, cands: ContactsLike, config: EkfConfig, *,
         H, r, PHt = H[rows], r[rows], PHt[:, rows]
         S = S[np.ix_(rows, rows)]
         r_var = r_var[rows]
+    corrected = correct(prior, H, r, S, PHt, r_var, config.eig_floor)
+    if corrected is None:  # a numerical failure never gets into the state: drop this update
+        return UpdateResult(prior, np.zeros(n, dtype=bool), nis)
+    return UpdateResult(corrected[0], used, nis, corrected[1], len(r))
+
+
+def correct(prior: EkfState, H: F64, r: F64, S: F64, PHt: F64, r_var: F64,
+            eig_floor: float) -> tuple[EkfState, float] | None:
+    """Steps (3)-(5) of an update with rows ``H`` (k, 6+m), innovation ``r`` (k,), its
+    covariance ``S = H P H^T + R`` (k, k), ``P H^T`` and the diagonal of ``R`` (k,), for any
+    measurement (contacts, pixels): the corrected state and ``r^T S^-1 r``; None when the result
+    is not finite."""
     # (3) gain K = P H^T S^-1 via a solve on the small symmetric S
     K = _spd_solve(S, PHt.T).T
     nis_fused = float(r @ _spd_solve(S, r[:, None])[:, 0])
@@ -372,12 +384,11 @@ def update_with_info(prior: EkfState, cands: ContactsLike, config: EkfConfig, *,
     # (5) Joseph form, symmetrised, eigenvalue floor
     IKH = -K @ H
     _add_diag(IKH, 1.0)
-    P_new = IKH @ P @ IKH.T + (K * r_var) @ K.T  # K R K^T, R diagonal
+    P_new = IKH @ prior.P @ IKH.T + (K * r_var) @ K.T  # K R K^T, R diagonal
     if not (np.isfinite(delta).all() and np.isfinite(P_new).all()):
-        # Never let a numerical failure into the state: drop this update.
-        return UpdateResult(prior, np.zeros(n, dtype=bool), nis)
-    P_new = _floor_eigenvalues(P_new, config.eig_floor)
-    return UpdateResult(apply_delta(prior, delta, P_new), used, nis, nis_fused, len(r))
+        return None
+    P_new = _floor_eigenvalues(P_new, eig_floor)
+    return apply_delta(prior, delta, P_new), nis_fused
 
 
 def update(prior: EkfState, cands: ContactsLike, config: EkfConfig, *,

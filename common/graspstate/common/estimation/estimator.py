@@ -41,8 +41,29 @@ corrected one. A fusion step:
    result and the update redone from the prior there, up to ``iterations`` times (IEKF).
 
 ``rigid`` is the baseline without in-hand localisation: the pose stays at the initial estimate.
-A bounded history (``history_s``) of ``(EkfState, StepInputs)`` is kept for the rollback of
-delayed measurements (a later issue): :attr:`GraspEKF.history`, :meth:`GraspEKF.state_at`.
+
+Visual features and delayed measurements
+----------------------------------------
+:meth:`GraspEKF.fuse_features` fuses a feature set (pixels of object points seen by one camera,
+:mod:`graspstate.common.estimation.pixel_update`) at its capture stamp ``t_c`` in the camera
+modes. Images take longer to process than joint states take to arrive, so a set usually comes
+after later joint states were fused. The estimator keeps a bounded history (``history_s``) of
+every event it fused (joint states and feature sets, in order) with a snapshot of everything a
+step reads (:class:`_Memory`: posterior, the last fused and last joint state, the contacts that
+drive the prediction, the health window). A set stamped ``t_c``:
+
+- goes after the last event at or before ``t_c`` (a joint state stamped ``<= t_c``, or an earlier
+  set placed there); when that is the newest event, it is fused now;
+- otherwise the snapshot after that event is restored, the set fused there, and every later
+  event re-run from its stored inputs (``rollback``): the result is exactly the estimate the
+  same set would have given on time, since a step is a function of the snapshot and its inputs
+  only;
+- older than the history: dropped and counted; stamped later than the newest joint state by
+  more than ``future_tolerance_s``: rejected and counted (a clock error, not a measurement).
+
+The update is applied to the posterior of the joint state it follows (at most one joint period,
+5 ms at 200 Hz, before ``t_c``): the object moves less than a pixel's worth in that time.
+:attr:`GraspEKF.history`, :meth:`GraspEKF.state_at` read the history.
 """
 
 
@@ -62,11 +83,13 @@ from graspstate.common.estimation import ekf
 from graspstate.common.estimation.config import EkfConfig
 from graspstate.common.estimation.contacts import ContactCandidates, contacts_from_gjk
 from graspstate.common.estimation.health import HealthMonitor
+from graspstate.common.estimation.pixel_update import pixel_update
 from graspstate.common.estimation.torque import finger_chains, infer_torque_contacts
 from graspstate.common.log import get_logger
-from graspstate.common.messages import GraspEstimate, JointState, Pose, SceneInit
+from graspstate.common.messages import FeatureSet, GraspEstimate, JointState, Pose, SceneInit
 from graspstate.common.models.hand import HandModel
 from graspstate.common.models.objects import ObjectModel
+from graspstate.common.vision.camera import PinholeCamera
 
 F64 = NDArray[np.float64]
 log = get_logger("estimation.estimator")
@@ -92,7 +115,18 @@ class Mode(enum.Enum):
     @property
     def implemented(self) -> bool:
         """False for the camera modes, which need the vision pipeline of a later issue."""
-        return self in (Mode.RIGID, Mode.JOINTS, Mode.JOINTS_TORQUE)
+        return self in (Mode.RIGID, Mode.JOINTS, Mode.JOINTS_TORQUE, Mode.JOINTS_TORQUE_APRILTAG)
+
+    @property
+    def uses_vision(self) -> bool:
+        """Whether feature sets are fused (and which sources)."""
+        return bool(self.feature_sources)
+
+    @property
+    def feature_sources(self) -> tuple[str, ...]:
+        """The ``FeatureSet.source`` values this mode fuses."""
+        return {Mode.JOINTS_TORQUE_APRILTAG: ("apriltag",),
+                Mode.JOINTS_TORQUE_FEATURES: ("extracted",)}.get(self, ())
 
     @property
     def uses_torque(self) -> bool:
@@ -109,11 +143,58 @@ class StepInputs:
 
 
 @dataclass(frozen=True, slots=True)
+class VisualInputs:
+    """One feature set as fused: capture stamp (ns), camera, pixels (n, 2) px, object points
+    (n, 3) m in O, the pixel std used (px), its source."""
+
+    stamp_ns: int
+    camera: PinholeCamera
+    pixels_px: F64
+    points_O: F64
+    sigma_px: float
+    source: str
+
+
+@dataclass(frozen=True, slots=True)
+class _Memory:
+    """Everything a step reads besides its inputs: restoring it and re-running the later inputs
+    reproduces the run (the rollback). Arrays and states are read-only; ``health`` a copy."""
+
+    state: ekf.EkfState | None
+    last_fused: StepInputs | None
+    last_inputs: StepInputs | None
+    drive: ContactCandidates | None
+    used: ContactCandidates | None
+    forces: F64 | None
+    last_stamp: int | None
+    health: HealthMonitor
+
+
+@dataclass(frozen=True, slots=True)
 class HistoryEntry:
-    """The posterior after the joint state ``inputs`` (for a held step: the last fused one)."""
+    """One fused event (a joint state or a feature set) and the posterior after it.
+
+    ``order_ns`` places it in the history: a joint state's stamp; for a feature set, the stamp
+    of the joint state it was fused after."""
 
     state: ekf.EkfState
-    inputs: StepInputs
+    inputs: StepInputs | VisualInputs
+    order_ns: int
+    memory: _Memory
+
+
+@dataclass(frozen=True, slots=True)
+class FeatureOutcome:
+    """What :meth:`GraspEKF.fuse_features` did with one set: ``status`` one of ``fused``,
+    ``skipped`` (too few features after the gate; ``reason``), ``ignored`` (a mode or source
+    that does not fuse it), ``too_old``, ``future``, ``before_start``; features fused and gated;
+    later events re-run (``replayed``, 0 when on time)."""
+
+    status: str
+    fused: int = 0
+    gated: int = 0
+    replayed: int = 0
+    reason: str = ""
 
 
 class _Outcome(NamedTuple):
@@ -137,6 +218,14 @@ class StepStats:
     out_of_order: int = 0
     bad_names: int = 0
     gated_contacts: int = 0
+    feature_sets: int = 0  # fused
+    features_fused: int = 0
+    features_gated: int = 0
+    images_skipped: int = 0  # too few features after the gate
+    features_too_old: int = 0  # sets older than the history: dropped
+    features_future: int = 0  # sets stamped after the newest joint state: rejected
+    late_sets: int = 0  # sets fused by rollback
+    replayed_steps: int = 0
 
 
 class GraspEKF:
@@ -151,8 +240,9 @@ class GraspEKF:
                  config: EkfConfig | None = None, *, contact_messages: bool = True) -> None:
         self.mode = Mode.parse(mode) if isinstance(mode, str) else mode
         if not self.mode.implemented:
-            raise ValueError(f"mode {self.mode.value!r} needs camera features, which this build "
-                             f"does not fuse yet; available: rigid, joints, joints+torque")
+            raise ValueError(f"mode {self.mode.value!r} needs extracted camera features, which "
+                             "this build does not make yet; available: "
+                             f"{', '.join(m.value for m in Mode if m.implemented)}")
         self.hand, self.obj, self.scene = hand, obj, scene_init
         self.config = config or EkfConfig()
         self.contact_messages = contact_messages  # False: estimates without contacts (faster)
@@ -192,10 +282,26 @@ class GraspEKF:
     def state_at(self, stamp_ns: int) -> ekf.EkfState | None:
         """The posterior in force at ``stamp_ns`` (the last entry at or before it), or None when
         ``stamp_ns`` is older than the history."""
-        for entry in reversed(self._history):
-            if entry.inputs.stamp_ns <= stamp_ns:
-                return entry.state
+        i = self._index_at(stamp_ns)
+        return None if i is None else self._history[i].state
+
+    def _index_at(self, stamp_ns: int) -> int | None:
+        """Index of the last history entry placed at or before ``stamp_ns`` (None: older)."""
+        for i in range(len(self._history) - 1, -1, -1):
+            if self._history[i].order_ns <= stamp_ns:
+                return i
         return None
+
+    # --- rollback memory --------------------------------------------------------------------
+
+    def _snapshot(self) -> _Memory:
+        return _Memory(self._state, self._last_fused, self._last_inputs, self._drive, self._used,
+                       self._forces, self._last_stamp, self.health.copy())
+
+    def _restore(self, m: _Memory) -> None:
+        self._state, self._last_fused, self._last_inputs = m.state, m.last_fused, m.last_inputs
+        self._drive, self._used, self._forces = m.drive, m.used, m.forces
+        self._last_stamp, self.health = m.last_stamp, m.health.copy()
 
     # --- stepping ---------------------------------------------------------------------------
 
@@ -222,8 +328,12 @@ class GraspEKF:
         if inputs is None:
             self.stats.bad_names += 1
             return None
-        self._last_stamp = inputs.stamp_ns
         self.stats.accepted += 1
+        return self._step(inputs)
+
+    def _step(self, inputs: StepInputs) -> _Outcome:
+        """One accepted joint state (also when a rollback re-runs it)."""
+        self._last_stamp = inputs.stamp_ns
         if self._state is None:
             s = self.scene
             self._state = ekf.initial_state(inputs.stamp_ns, self._X_init, len(self._names),
@@ -236,7 +346,7 @@ class GraspEKF:
         else:
             out = self._fuse(inputs, first=False)
         self._last_inputs = inputs
-        self._remember(inputs)
+        self._remember(inputs, inputs.stamp_ns)
         return out
 
     def _inputs(self, js: JointState) -> StepInputs | None:
@@ -256,12 +366,68 @@ class GraspEKF:
             tau.setflags(write=False)
         return StepInputs(js.stamp_ns, q, tau)
 
-    def _remember(self, inputs: StepInputs) -> None:
+    def _remember(self, inputs: StepInputs | VisualInputs, order_ns: int) -> None:
         assert self._state is not None
-        self._history.append(HistoryEntry(self._state, inputs))
-        horizon = inputs.stamp_ns - round(self.config.history_s * 1e9)
-        while self._history[0].inputs.stamp_ns < horizon:
+        self._history.append(HistoryEntry(self._state, inputs, order_ns, self._snapshot()))
+        horizon = order_ns - round(self.config.history_s * 1e9)
+        while self._history[0].order_ns < horizon:
             self._history.popleft()
+
+    # --- visual features --------------------------------------------------------------------
+
+    def fuse_features(self, camera: PinholeCamera, features: FeatureSet) -> FeatureOutcome:
+        """Fuse ``features`` (pixels seen by ``camera`` at the set's capture stamp) at that stamp,
+        rolling back and re-running the later events if it comes late (module docstring). The
+        pixel std is the larger of the set's own and ``sigma_pixel_px``."""
+        if features.source not in self.mode.feature_sources:
+            return FeatureOutcome("ignored", reason=f"mode {self.mode.value} does not fuse "
+                                                    f"{features.source} features")
+        t = features.stamp_ns
+        if self._state is None or self._last_stamp is None:
+            return FeatureOutcome("before_start", reason="no joint state yet")
+        if t > self._last_stamp + round(self.config.future_tolerance_s * 1e9):
+            self.stats.features_future += 1
+            return FeatureOutcome("future", reason=f"stamped {(t - self._last_stamp) * 1e-6:.1f} "
+                                                   "ms after the newest joint state")
+        i = self._index_at(t)
+        if i is None:
+            self.stats.features_too_old += 1
+            return FeatureOutcome("too_old", reason="older than the history")
+        vis = VisualInputs(t, camera, np.asarray(features.pixels_px, dtype=float).reshape(-1, 2),
+                           np.asarray(features.points_O, dtype=float).reshape(-1, 3),
+                           max(features.sigma_px, self.config.sigma_pixel_px), features.source)
+        later = [self._history.pop() for _ in range(len(self._history) - 1 - i)][::-1]
+        if later:
+            self._restore(self._history[-1].memory)
+        outcome = self._apply_visual(vis, self._history[-1].order_ns)
+        for entry in later:  # the rollback: every later event from its stored inputs
+            if isinstance(entry.inputs, StepInputs):
+                self._step(entry.inputs)
+            else:
+                self._apply_visual(entry.inputs, entry.order_ns)
+        if later:
+            self.stats.late_sets += 1
+            self.stats.replayed_steps += len(later)
+        return dataclasses.replace(outcome, replayed=len(later))
+
+    def _apply_visual(self, vis: VisualInputs, order_ns: int) -> FeatureOutcome:
+        """Fuse one feature set into the current posterior and remember it."""
+        assert self._state is not None
+        res = pixel_update(self._state, vis.camera, vis.pixels_px, vis.points_O,
+                           self.config.pixel_config(), sigma_px=vis.sigma_px)
+        gated = int(np.sum(np.isfinite(res.nis) & ~res.used))
+        self.stats.features_gated += gated
+        if res.skipped is None:
+            self._state = res.state
+            self.health.add(self._state.stamp_ns, res.nis_fused, res.rows_fused, 0)
+            self.stats.feature_sets += 1
+            self.stats.features_fused += int(res.used.sum())
+            outcome = FeatureOutcome("fused", int(res.used.sum()), gated)
+        else:
+            self.stats.images_skipped += 1
+            outcome = FeatureOutcome("skipped", 0, gated, reason=res.skipped)
+        self._remember(vis, order_ns)
+        return outcome
 
     def candidates(self, state: ekf.EkfState, q_meas: F64) -> ContactCandidates:
         """Contact candidates (GJK) at ``state`` for the measured joints ``q_meas`` (rad)."""

@@ -109,6 +109,14 @@ class HealthMonitor:
             self._dof -= d
             self._gated -= g
 
+    def copy(self) -> HealthMonitor:
+        """An independent copy (same window, same sums): the estimator snapshots the monitor
+        with every step, so that a rollback replays the health exactly."""
+        out = HealthMonitor(self.config)
+        out._window = deque(self._window)
+        out._nis, out._dof, out._gated = self._nis, self._dof, self._gated
+        return out
+
     def report(self, stamp_ns: int) -> HealthReport:
         """The health at ``stamp_ns`` (the newest step's stamp or later)."""
         cfg = self.config

@@ -1,0 +1,114 @@
+"""Feature sets from a recording's camera images, with the arrival time a pipeline would give them.
+
+Offline evaluation runs the vision stage over every image of a recording first (once, for all
+modes) and hands each set to the estimator when it would have arrived live:
+``arrival = capture stamp + latency``. The estimator fuses it at its capture stamp, rolling
+back when joint states after that stamp were fused already (its delayed-measurement handling),
+so this code path runs in every evaluation, deterministically.
+
+Cameras: every ``.../camera/image`` channel (``Image``) with its sibling ``.../camera/info``
+(``CameraInfo``, the latest one at or before each image); the camera id is the image key without
+its last chunk (``graspstate/camera``). Needs OpenCV and libapriltag (``vision`` extra).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from graspstate.common.messages import CameraInfo, FeatureSet, Image
+from graspstate.common.models.objects import ObjectModel
+from graspstate.common.recording import RecordingReader
+from graspstate.common.vision.camera import PinholeCamera
+from graspstate.common.vision.tag_features import TagFeatureConfig, TagFeatureExtractor
+
+
+@dataclass(frozen=True, slots=True)
+class TimedFeatureSet:
+    """One image's features: when they arrive (ns, on the sensor clock), the camera, the set."""
+
+    arrival_ns: int
+    camera: PinholeCamera
+    features: FeatureSet
+
+
+@dataclass(slots=True)
+class FeatureExtraction:
+    """The feature sets of a recording (capture order) and what extracting them took."""
+
+    sets: list[TimedFeatureSet]
+    images: int = 0  # images read
+    empty: int = 0  # images that gave no feature
+    seconds_per_image: list[float] = field(default_factory=list)  # wall time per image (s)
+
+    def median_ms(self) -> float:
+        return float(np.median(self.seconds_per_image) * 1e3) if self.seconds_per_image else 0.0
+
+
+def camera_id_of(image_key: str) -> str:
+    """``graspstate/camera/image`` -> ``graspstate/camera`` (module docstring)."""
+    return image_key.rsplit("/", 1)[0]
+
+
+def _images_with_info(reader: RecordingReader, end_ns: int | None,
+                      ) -> Iterator[tuple[str, Image, CameraInfo]]:
+    keys = [c.key for c in reader.channels()]
+    image_keys = [k for k in keys if k.endswith("camera/image")]
+    info_keys = {k: k[: -len("image")] + "info" for k in image_keys}
+    latest: dict[str, CameraInfo] = {}
+    wanted = image_keys + [k for k in info_keys.values() if k in keys]
+    for rec in reader.messages(keys=wanted, end_ns=end_ns):
+        msg = rec.message
+        if isinstance(msg, CameraInfo):
+            latest[rec.key] = msg
+        elif isinstance(msg, Image):
+            info = latest.get(info_keys[rec.key])
+            if info is not None:
+                yield camera_id_of(rec.key), msg, info
+
+
+def tag_feature_sets(path: Path | str, obj: ObjectModel, latency_ns: int, *,
+                     end_ns: int | None = None,
+                     config: TagFeatureConfig | None = None) -> FeatureExtraction:
+    """AprilTag feature sets of every camera image in ``path`` up to ``end_ns`` (images before
+    their first CameraInfo are skipped), each arriving ``latency_ns`` after its capture."""
+    config = config or TagFeatureConfig()
+    out = FeatureExtraction([])
+    extractor = TagFeatureExtractor(obj, config)
+    try:
+        with RecordingReader(path) as reader:
+            for cam_id, image, info in _images_with_info(reader, end_ns):
+                out.images += 1
+                t0 = time.perf_counter()
+                found = extractor.features(image)
+                out.seconds_per_image.append(time.perf_counter() - t0)
+                if not len(found):
+                    out.empty += 1
+                    continue
+                camera = PinholeCamera.from_info(cam_id, info)
+                out.sets.append(TimedFeatureSet(
+                    image.stamp_ns + latency_ns, camera,
+                    found.to_message(image.stamp_ns, config.sigma_px, seq=out.images)))
+    finally:
+        extractor.close()
+    return out
+
+
+_CACHE: dict[tuple[str, str, int, int | None], FeatureExtraction] = {}
+
+
+def cached_tag_feature_sets(path: Path | str, obj: ObjectModel, latency_ns: int,
+                            end_ns: int | None = None) -> FeatureExtraction:
+    """:func:`tag_feature_sets` with the default config, kept per process for the last few
+    recordings (a Monte Carlo evaluates the same recording many times; detection is the
+    expensive part, the same for every draw)."""
+    key = (str(Path(path).resolve()), str(obj.directory), latency_ns, end_ns)
+    if key not in _CACHE:
+        while len(_CACHE) >= 4:
+            _CACHE.pop(next(iter(_CACHE)))
+        _CACHE[key] = tag_feature_sets(path, obj, latency_ns, end_ns=end_ns)
+    return _CACHE[key]
