@@ -11,7 +11,10 @@ Times, in one run (compare the ratios; the machine is shared):
 - the offline replay speed (x real time) of ``joints+torque`` on a recording (``--recording``,
   default the first in the recordings folder, else a synthetic one);
 - the AprilTag detector per camera image (``--apriltag-recording``, default ``ketchup.mcap`` in
-  the recordings folder; skipped without OpenCV, the vision extra).
+  the recordings folder; skipped without OpenCV, the vision extra);
+- on the same recording, fusing a feature set that arrives ``LATE_MS`` (300 ms) after its
+  capture: ``GraspEKF.fuse_features`` in ``joints+torque+apriltag``, the rollback and the re-run
+  of every later joint state included (median, p99, and the events re-run per set).
 
 The recordings folder: ``--recordings``, else ``$GRASPSTATE_RECORDINGS``, else ``./recordings``.
 Statistics are medians and p99 (:func:`graspstate.common.timing.latency_stats`). Targets
@@ -47,7 +50,7 @@ from graspstate.common.grasp_synthesis import (
     scene_init,
     write_synthetic_recording,
 )
-from graspstate.common.messages import Image, SceneInit
+from graspstate.common.messages import Image, JointState, SceneInit
 from graspstate.common.models.hand import DEFAULT_HAND_URDF, HandModel
 from graspstate.common.models.objects import ObjectModel
 from graspstate.common.recording import RecordingError, RecordingReader
@@ -186,6 +189,46 @@ def bench_contacts(hand: HandModel, obj: ObjectModel, n: int = 2000, *,
     return out
 
 
+LATE_MS = 300.0
+
+
+def time_late_feature_fusion(path: Path, latency_ms: float = LATE_MS,
+                             seconds: float = 10.0) -> dict[str, Any]:
+    """Median and p99 (ms) of fusing one AprilTag feature set ``latency_ms`` late (rollback and
+    re-run included) over the first ``seconds`` of ``path``."""
+    from graspstate.common.evaluation import load_models
+    from graspstate.common.recording import read_scene_init
+    from graspstate.common.vision.recorded_features import tag_feature_sets
+
+    scene = read_scene_init(path)
+    hand, obj = load_models(scene)
+    with RecordingReader(path) as reader:
+        key = next(c.key for c in reader.channels() if c.key.endswith("hand/joint_state"))
+        joints = [r.message for r in reader.messages(keys=[key])
+                  if isinstance(r.message, JointState)]
+    end = joints[0].stamp_ns + round(seconds * 1e9)
+    sets = tag_feature_sets(path, obj, round(latency_ms * 1e6), end_ns=end).sets
+    f = GraspEKF(hand, obj, scene, Mode.JOINTS_TORQUE_APRILTAG, contact_messages=False)
+    samples, replayed, k = [], [], 0
+    for js in joints:
+        if js.stamp_ns > end:
+            break
+        f.advance(js)
+        while k < len(sets) and sets[k].arrival_ns <= js.stamp_ns:
+            t0 = time.perf_counter()
+            out = f.fuse_features(sets[k].camera, sets[k].features)
+            samples.append(time.perf_counter() - t0)
+            replayed.append(out.replayed)
+            k += 1
+    if not samples:
+        raise ValueError(f"{path}: no AprilTag feature sets in the first {seconds:g} s")
+    stats = latency_stats(samples)
+    return {"recording": str(path), "latency_ms": latency_ms, "sets": len(samples),
+            "replayed_mean": round(float(np.mean(replayed)), 1),
+            "median_ms": round(stats["median_us"] / 1e3, 2),
+            "p99_ms": round(stats["p99_us"] / 1e3, 2)}
+
+
 def run_bench(hand: HandModel, obj: ObjectModel, steps: int, recording: Path | None = None,
               apriltag_recording: Path | None = None,
               recordings: Path | None = None) -> dict[str, Any]:
@@ -218,6 +261,7 @@ def run_bench(hand: HandModel, obj: ObjectModel, steps: int, recording: Path | N
         tag_recording = apriltag_recording
     if tag_recording.exists() and importlib.util.find_spec("cv2") is not None:
         out["apriltag"] = time_apriltag_detection(tag_recording)
+        out["late_features"] = time_late_feature_fusion(tag_recording)
     out["targets"] = {"step_p99_us": 1000.0, "replay_x_real_time": 20.0, "apriltag_ms": 15.0}
     return out
 
@@ -262,6 +306,11 @@ def format_report(r: dict[str, Any]) -> str:
         lines.append(f"AprilTag detection ({at['width']}x{at['height']}, {at['images']} images "
                      f"of {Path(at['recording']).name}, {at['tags_mean']} tags): median "
                      f"{at['median_ms']:.2f} ms, p99 {at['p99_ms']:.2f} ms")
+    lf = r.get("late_features")
+    if lf is not None:
+        lines.append(f"late feature set ({lf['latency_ms']:.0f} ms, {lf['sets']} sets, "
+                     f"{lf['replayed_mean']} events re-run each): median {lf['median_ms']:.2f} "
+                     f"ms, p99 {lf['p99_ms']:.2f} ms")
     t = r["targets"]
     lines.append(f"targets: step p99 <= {t['step_p99_us']:.0f} us, replay >= "
                  f"{t['replay_x_real_time']:.0f}x real time, AprilTag <= "

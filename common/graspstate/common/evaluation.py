@@ -48,6 +48,7 @@ from graspstate.common.messages import GraspEstimate, GroundTruth, JointState, P
 from graspstate.common.models.hand import HandModel, resolve_hand_urdf
 from graspstate.common.models.objects import ObjectModel
 from graspstate.common.recording import RecordingError, RecordingReader
+from graspstate.common.vision.pnp import PnpBaseline
 
 F64 = NDArray[np.float64]
 log = get_logger("evaluation")
@@ -266,6 +267,13 @@ def load_models(scene: SceneInit) -> tuple[HandModel, ObjectModel]:
 EstimateSink = Callable[[Mode, GraspEstimate], None]
 
 
+def _estimator(mode: Mode, hand: HandModel, obj: ObjectModel, scene: SceneInit, cfg: EkfConfig,
+               contact_messages: bool) -> GraspEKF | PnpBaseline:
+    if mode is Mode.VISION_PNP:
+        return PnpBaseline(scene, hand.nq)
+    return GraspEKF(hand, obj, scene, mode, cfg, contact_messages=contact_messages)
+
+
 class _FeatureFeed:
     """Feature sets in arrival order, handed out as the joint-state clock passes them."""
 
@@ -326,7 +334,7 @@ def evaluate_recording(path: Path | str, modes: Sequence[Mode] = DEFAULT_MODES,
     hand, obj = models if models is not None else load_models(scene)
     cfg = config or EkfConfig()
     # contacts in the estimates only when they are recorded (building them costs time)
-    filters = {m: GraspEKF(hand, obj, scene, m, cfg, contact_messages=sink is not None)
+    filters = {m: _estimator(m, hand, obj, scene, cfg, contact_messages=sink is not None)
                for m in modes}
     tracks = {m: Track() for m in modes}
     wall = dict.fromkeys(modes, 0.0)

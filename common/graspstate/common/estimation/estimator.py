@@ -103,6 +103,8 @@ class Mode(enum.Enum):
     JOINTS_TORQUE = "joints+torque"
     JOINTS_TORQUE_APRILTAG = "joints+torque+apriltag"
     JOINTS_TORQUE_FEATURES = "joints+torque+features"
+    JOINTS_TORQUE_APRILTAG_FEATURES = "joints+torque+apriltag+features"
+    VISION_PNP = "vision-pnp"  # baseline: solvePnP per image (graspstate.common.vision.pnp)
 
     @classmethod
     def parse(cls, text: str) -> Mode:
@@ -115,7 +117,8 @@ class Mode(enum.Enum):
     @property
     def implemented(self) -> bool:
         """False for the camera modes, which need the vision pipeline of a later issue."""
-        return self in (Mode.RIGID, Mode.JOINTS, Mode.JOINTS_TORQUE, Mode.JOINTS_TORQUE_APRILTAG)
+        return self in (Mode.RIGID, Mode.JOINTS, Mode.JOINTS_TORQUE, Mode.JOINTS_TORQUE_APRILTAG,
+                        Mode.VISION_PNP)
 
     @property
     def uses_vision(self) -> bool:
@@ -126,7 +129,9 @@ class Mode(enum.Enum):
     def feature_sources(self) -> tuple[str, ...]:
         """The ``FeatureSet.source`` values this mode fuses."""
         return {Mode.JOINTS_TORQUE_APRILTAG: ("apriltag",),
-                Mode.JOINTS_TORQUE_FEATURES: ("extracted",)}.get(self, ())
+                Mode.JOINTS_TORQUE_FEATURES: ("extracted",),
+                Mode.JOINTS_TORQUE_APRILTAG_FEATURES: ("apriltag", "extracted"),
+                Mode.VISION_PNP: ("apriltag",)}.get(self, ())
 
     @property
     def uses_torque(self) -> bool:
@@ -239,6 +244,9 @@ class GraspEKF:
     def __init__(self, hand: HandModel, obj: ObjectModel, scene_init: SceneInit, mode: Mode | str,
                  config: EkfConfig | None = None, *, contact_messages: bool = True) -> None:
         self.mode = Mode.parse(mode) if isinstance(mode, str) else mode
+        if self.mode is Mode.VISION_PNP:
+            raise ValueError("vision-pnp is a baseline without a filter: "
+                             "graspstate.common.vision.pnp.PnpBaseline")
         if not self.mode.implemented:
             raise ValueError(f"mode {self.mode.value!r} needs extracted camera features, which "
                              "this build does not make yet; available: "
