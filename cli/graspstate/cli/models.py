@@ -1,15 +1,23 @@
-"""``graspstate models [--json] [--hand URDF]``: load the hand and every object in both
-pinocchio/coal (the estimator's view) and MuJoCo (the simulator's view), and summarise them.
+"""``graspstate models [--json] [--hand URDF] [--object NAME|DIR ...]``: load the hand and every
+object in both pinocchio/coal (the estimator's view) and MuJoCo (the simulator's view), and
+summarise them.
 
 A model that fails to load in either is reported with the reason and the command exits 1. Where
 MuJoCo is not installed (a robot or vision PC: the ``sim`` extra), only the estimator's view is
 checked and the report says so (``"mujoco": null``, MuJoCo fields null).
+
+``graspstate models add-object NAME --mesh FILE [--scale S] [--tags FILE.yaml] [--out DIR]
+[--coacd KEY=VALUE ...]``: check a mesh, decompose it and write an object folder
+(:mod:`graspstate.common.models.object_import`; ``docs/own_object.md``). Progress of its three
+steps on stderr; a summary (or ``--json``) on stdout; an unusable input exits 2 with one line
+``error: ...`` naming the problem.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 from types import ModuleType
@@ -36,7 +44,40 @@ def _mujoco() -> ModuleType | None:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--hand", type=Path, default=None,
                         help="hand URDF (default: the project hand)")
+    parser.add_argument("--object", action="append", default=None, metavar="NAME|DIR",
+                        help="summarise this object (a shipped name, an object folder or an "
+                             "added object's name; repeatable) instead of the shipped ones")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    sub = parser.add_subparsers(dest="action", metavar="ACTION")
+    add = sub.add_parser(
+        "add-object", help="check a mesh, decompose it (coacd, cached), write an object folder",
+        description="Check a triangle mesh (watertight, consistent winding, plausible size), "
+        "put it into the object frame O, decompose it into convex pieces with coacd (cached) and "
+        "write the object folder the loaders read (docs/own_object.md).")
+    add.add_argument("name", metavar="NAME", help="the object's name (letters, digits, _ . -)")
+    add.add_argument("--mesh", type=Path, required=True, metavar="FILE",
+                     help="the mesh: .obj, .stl or .ply")
+    add.add_argument("--scale", type=float, default=1.0, metavar="S",
+                     help="metres per file unit (0.001 for a mesh in mm; default 1)")
+    add.add_argument("--tags", type=Path, default=None, metavar="FILE.yaml",
+                     help="AprilTags on the object (docs/own_object.md for the format)")
+    add.add_argument("--out", type=Path, default=None, metavar="DIR",
+                     help="the object folder to write (default: the user data dir, "
+                          "$GRASPSTATE_DATA/objects/NAME)")
+    add.add_argument("--coacd", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
+                     help="coacd parameters, e.g. threshold=0.02 (default: the project's)")
+    add.add_argument("--mass", type=float, default=None, metavar="KG",
+                     help="mass (default: the volume at 1000 kg/m^3)")
+    add.add_argument("--friction", type=float, default=None, metavar="MU",
+                     help="friction coefficient (default 0.5)")
+    add.add_argument("--axes", choices=("principal", "mesh"), default="principal",
+                     help="O's axes: the solid's principal axes (default) or the mesh's own, "
+                          "each ordered by extent (z the longest)")
+    add.add_argument("--cache", type=Path, default=None, metavar="DIR",
+                     help="the convex-piece cache (default $XDG_CACHE_HOME/graspstate/coacd)")
+    add.add_argument("--force", action="store_true", help="replace an existing object folder")
+    add.add_argument("--json", action="store_true", default=argparse.SUPPRESS,
+                     help="print one JSON object (what was written)")
 
 
 def hand_summary(urdf: Path) -> dict[str, Any]:
@@ -101,6 +142,8 @@ def object_summary(name: str) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
+    if getattr(args, "action", None) == "add-object":
+        return run_add_object(args)
     from graspstate.common.models.hand import DEFAULT_HAND_URDF
     from graspstate.common.models.objects import OBJECT_NAMES
 
@@ -111,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
         report["hand"] = hand_summary(args.hand or DEFAULT_HAND_URDF)
     except Exception as exc:  # report every model, whatever fails
         report["errors"].append(f"hand: {exc}")
-    for name in OBJECT_NAMES:
+    for name in args.object or OBJECT_NAMES:
         try:
             report["objects"].append(object_summary(name))
         except Exception as exc:
@@ -141,3 +184,57 @@ def _print_table(report: dict[str, Any]) -> None:
               f"{o['volume_cm3']:>10.1f} {o['mass_kg']:>8.3f} {extent:<20} {tags}")
     for err in report["errors"]:
         print(f"error: {err}")
+
+
+def run_add_object(args: argparse.Namespace) -> int:
+    """``graspstate models add-object``: 0 on success, 2 (one ``error:`` line) when an input is
+    unusable or a package of the ``dev`` extra is missing."""
+    from graspstate.common.progress import Progress
+
+    try:
+        from graspstate.common.models import object_import as oi
+    except ModuleNotFoundError as exc:  # coacd, manifold3d or trimesh: the dev extra
+        print(f"error: graspstate models add-object needs `{exc.name}`, which is not installed "
+              "(pip install 'graspstate[dev]')", file=sys.stderr)
+        return 2
+    try:
+        coacd = oi.parse_coacd_options(args.coacd)
+        with Progress(f"add-object {args.name}", total=3) as bar:
+            added = oi.add_object(
+                args.name, args.mesh, scale=args.scale, tags=args.tags, out=args.out,
+                mass_kg=args.mass, friction=oi.DEFAULT_FRICTION if args.friction is None
+                else args.friction, axes=args.axes, coacd=coacd, force=args.force,
+                cache_dir=args.cache, step=lambda detail: bar.advance(detail=detail))
+    except oi.ObjectImportError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except ModuleNotFoundError as exc:  # trimesh for .stl/.ply
+        print(f"error: reading {args.mesh.suffix} meshes needs `{exc.name}`, which is not "
+              "installed (pip install 'graspstate[dev]')", file=sys.stderr)
+        return 2
+    summary = {
+        "name": added.name, "directory": str(added.directory), "pieces": added.pieces,
+        "volume_cm3": round(added.volume_m3 * 1e6, 2),
+        "pieces_volume_cm3": round(added.pieces_volume_m3 * 1e6, 2),
+        "extent_mm": [round(float(e) * 1e3, 1) for e in added.extent_O_m],
+        "mass_kg": added.mass_kg, "friction": added.friction, "tags": added.tags,
+        "cache_hit": added.cache_hit, "cache_file": str(added.cache_file),
+        "decompose_s": round(added.decompose_s, 2), "X_MO": np.round(added.X_MO, 9).tolist(),
+        "warnings": list(added.warnings),
+    }
+    if args.json:
+        print(json.dumps(summary, indent=2))
+        return 0
+    extent = " x ".join(f"{e:.1f}" for e in summary["extent_mm"])
+    print(f"object {added.name}: {added.directory}")
+    print(f"  {extent} mm, {summary['volume_cm3']:.1f} cm3, {added.mass_kg:g} kg, "
+          f"friction {added.friction:g}, {added.tags} tags")
+    print(f"  {added.pieces} convex piece{'' if added.pieces == 1 else 's'} "
+          f"({summary['pieces_volume_cm3']:.1f} cm3; "
+          + ("from the cache" if added.cache_hit else f"coacd {added.decompose_s:.1f} s")
+          + f"; {added.cache_file})")
+    if not np.allclose(added.X_MO, np.eye(4)):
+        print("  frame O differs from the mesh file's (X_MO in object.json, source)")
+    use = added.name if added.directory == oi.default_out(added.name) else str(added.directory)
+    print(f"  use it: --object {use}")
+    return 0

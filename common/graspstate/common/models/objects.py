@@ -9,6 +9,14 @@ parts, disjoint, together the whole), ``pieces/piece_NN.obj`` (coacd convex piec
 outward-oriented hull of its vertices) and ``object.json`` (mass, friction, parts with colours,
 piece files, tags, the coacd parameters used).
 
+Where :meth:`ObjectModel.load` looks: a shipped name (:data:`OBJECT_NAMES`, under
+:data:`OBJECTS_DIR`), else a path to an object folder, else a name under the user data dir
+(:func:`user_objects_dir`: ``$GRASPSTATE_DATA/objects``, else ``$XDG_DATA_HOME/graspstate/objects``,
+else ``~/.local/share/graspstate/objects``), where ``graspstate models add-object`` writes
+(:mod:`graspstate.common.models.object_import`). An added object's ``object.json`` also has a
+``source`` entry: the mesh file it came from, its scale and ``X_MO``, the pose of O in the mesh
+file's frame M (in metres, i.e. the file's coordinates times the scale).
+
 Tags (family tag36h11): ``size_m`` is the edge of the tag's black border square (libapriltag's
 ``tagsize``; the white quiet zone around it is 10/8 of that). Tag frame ``T``: origin at the tag
 centre, x to the right and y downward as the printed tag is seen from the front, z into the
@@ -21,7 +29,8 @@ flat ``tag_patch`` part added over a curved body.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+import os
+from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 from types import MappingProxyType
@@ -39,10 +48,51 @@ I64 = NDArray[np.int64]
 
 OBJECTS_DIR = package_path("graspstate.common.models", "objects")
 OBJECT_NAMES: tuple[str, ...] = ("ketchup", "brush", "water", "shampoo", "pen")
+DATA_ENV = "GRASPSTATE_DATA"  # user data root; objects go to $GRASPSTATE_DATA/objects/<name>
 
 
 class ObjectModelError(ValueError):
     """A missing, corrupt or inconsistent object file; the message names the file."""
+
+
+def user_objects_dir() -> Path:
+    """The folder of the user's own objects: ``$GRASPSTATE_DATA/objects`` if that variable is
+    set, else ``$XDG_DATA_HOME/graspstate/objects``, else ``~/.local/share/graspstate/objects``.
+    Not checked for existence."""
+    root = os.environ.get(DATA_ENV)
+    if root:
+        return Path(root).expanduser() / "objects"
+    xdg = os.environ.get("XDG_DATA_HOME")
+    base = Path(xdg).expanduser() if xdg else Path.home() / ".local" / "share"
+    return base / "graspstate" / "objects"
+
+
+def object_dir(name_or_dir: str | Path) -> Path:
+    """The folder of the object ``name_or_dir`` (not resolved, not checked to hold a model):
+
+    1. a shipped name (:data:`OBJECT_NAMES`): its folder under :data:`OBJECTS_DIR`;
+    2. a path (``Path``, or a string naming an existing folder): that folder;
+    3. a plain name (no path separator) with a folder under :func:`user_objects_dir`: that one.
+
+    Raises :class:`ObjectModelError` listing the places it looked when none applies.
+    """
+    if isinstance(name_or_dir, Path):
+        return name_or_dir
+    text = str(name_or_dir)
+    if text in OBJECT_NAMES:
+        return OBJECTS_DIR / text
+    as_path = Path(text).expanduser()
+    if as_path.is_dir():
+        return as_path
+    looked = [f"a shipped object ({', '.join(OBJECT_NAMES)})", f"a folder {as_path} (none)"]
+    plain = text and "/" not in text and os.sep not in text and text not in (".", "..")
+    if plain:
+        user = user_objects_dir() / text
+        if user.is_dir():
+            return user
+        looked.append(f"the user data dir: {user} (none; ${DATA_ENV} sets its root)")
+    raise ObjectModelError(f"object {text!r} not found; looked for {'; '.join(looked)}. "
+                           "Add one with `graspstate models add-object NAME --mesh FILE`")
 
 
 def _frozen(a: ArrayLike, dtype: type) -> NDArray:
@@ -198,18 +248,26 @@ class ObjectModel:
     radius_m: float
     tags: tuple[TagDefinition, ...]
     coacd_params: MappingProxyType[str, Any]
+    # Added objects: where the mesh came from and ``X_MO`` (object.json ``source``); else empty.
+    source: MappingProxyType[str, Any] = field(default_factory=lambda: MappingProxyType({}))
+
+    @property
+    def X_MO(self) -> F64 | None:
+        """Pose (4, 4) of O in the frame M of the mesh file it was added from (metres: the
+        file's coordinates times its scale), or None for a shipped object. A pose ``X_AM`` of
+        the user's mesh frame gives ``X_AO = X_AM @ X_MO``."""
+        X = self.source.get("X_MO")
+        return None if X is None else np.array(X, dtype=float)
 
     @staticmethod
     def load(name_or_dir: str | Path) -> ObjectModel:
-        """The model named ``name_or_dir`` (one of :data:`OBJECT_NAMES`) or in that directory.
+        """The model named or held by ``name_or_dir``: a shipped name, a path to an object
+        folder, or the name of an object under the user data dir (:func:`object_dir` gives the
+        order and the error listing where it looked).
 
         Loads are cached by resolved directory: loading twice returns the same instance.
         """
-        if isinstance(name_or_dir, str) and name_or_dir in OBJECT_NAMES:
-            directory = OBJECTS_DIR / name_or_dir
-        else:
-            directory = Path(name_or_dir)
-        return _load_dir(directory.resolve())
+        return _load_dir(object_dir(name_or_dir).resolve())
 
     def tag(self, tag_id: int) -> TagDefinition:
         """The tag with ``tag_id``; KeyError if the object has none."""
@@ -217,6 +275,11 @@ class ObjectModel:
             if t.tag_id == tag_id:
                 return t
         raise KeyError(f"{self.name} has no tag {tag_id}")
+
+
+def forget_loaded() -> None:
+    """Empty the load cache (after an object folder was written or replaced in this process)."""
+    _load_dir.cache_clear()
 
 
 @lru_cache(maxsize=32)
@@ -248,6 +311,7 @@ def _load_dir(directory: Path) -> ObjectModel:
             friction=friction, volume_m3=mesh_volume(v, f),
             radius_m=float(np.max(np.linalg.norm(v, axis=1))), tags=tags,
             coacd_params=MappingProxyType(dict(info.get("coacd", {}))),
+            source=MappingProxyType(dict(info.get("source", {}))),
         )
     except (KeyError, TypeError, ValueError) as e:
         if isinstance(e, ObjectModelError):
