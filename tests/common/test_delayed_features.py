@@ -172,3 +172,13 @@ def test_moving_object_late_features_by_rollback_and_as_if_current(tmp_path: Pat
     assert abs(rollback - on_time) < 1e-6
     # stale pixels fused now pull the box back towards where it was 300 ms (6 mm) ago
     assert as_current > rollback + 0.5e-3, (on_time, rollback, as_current)
+
+
+def test_estimates_count_fused_and_gated_features(recording: dict) -> None:
+    f = run(recording, 0.0, flush=False)
+    est = f.step(msgspec.structs.replace(recording["joints"][-1],
+                                         stamp_ns=recording["joints"][-1].stamp_ns + 5 * MS))
+    assert est is not None
+    # about ten images a second, four corners each, in the window of the last second
+    assert 28 <= est.features_fused + est.features_gated <= 44
+    assert est.features_gated <= f.stats.features_gated

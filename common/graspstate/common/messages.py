@@ -285,9 +285,14 @@ class GraspEstimate(Message, tag="GraspEstimate"):
     health: str = "ok"
     nis_ratio: float = 0.0
     nis_bound: float = 0.0
+    # Visual features fused and left out by the gate over the same second (camera modes).
+    features_fused: int = 0
+    features_gated: int = 0
 
     def check(self) -> None:
         _choice("health", self.health, HEALTH_STATES)
+        _int("features_fused", self.features_fused, 0)
+        _int("features_gated", self.features_gated, 0)
         _finite("nis_ratio", [self.nis_ratio])
         _finite("nis_bound", [self.nis_bound])
         _length("pose_covariance", self.pose_covariance, 36)

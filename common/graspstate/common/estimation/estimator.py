@@ -434,6 +434,7 @@ class GraspEKF:
         else:
             self.stats.images_skipped += 1
             outcome = FeatureOutcome("skipped", 0, gated, reason=res.skipped)
+        self.health.add_features(self._state.stamp_ns, outcome.fused, gated)
         self._remember(vis, order_ns)
         return outcome
 
@@ -579,4 +580,5 @@ class GraspEKF:
             X_PO=Pose.from_matrix(st.X_PO),
             pose_covariance=st.P[:6, :6].ravel().tolist(), bias_rad=st.bias_rad.tolist(),
             bias_std_rad=st.bias_std_rad.tolist(), contacts=contacts, flags=flags,
-            health=health.state.value, nis_ratio=health.nis_ratio, nis_bound=health.nis_bound)
+            health=health.state.value, nis_ratio=health.nis_ratio, nis_bound=health.nis_bound,
+            features_fused=health.features_fused, features_gated=health.features_gated)

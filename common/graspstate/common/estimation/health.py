@@ -60,6 +60,8 @@ class HealthReport:
     nis_ratio: float  # summed NIS / dof over the window (1 = consistent; 0 without updates)
     nis_bound: float  # the ratio at which ``degraded`` starts
     dof: int  # rows fused in the window
+    features_fused: int = 0  # visual features fused in the window
+    features_gated: int = 0  # and left out by the gate (wrong matches, or a wrong estimate)
 
 
 _EXACT_DOF = 64  # up to this many degrees of freedom the quantile is scipy's, cached
@@ -94,6 +96,21 @@ class HealthMonitor:
         self._nis = 0.0
         self._dof = 0
         self._gated = 0
+        self._features: deque[tuple[int, int, int]] = deque()  # stamp, fused, gated
+        self._features_fused = 0
+        self._features_gated = 0
+
+    def add_features(self, stamp_ns: int, fused: int, gated: int) -> None:
+        """One feature set: how many features were fused and how many gated. Counted in the
+        report, not in the state: a gated wrong match is the gate doing its work."""
+        self._features.append((stamp_ns, fused, gated))
+        self._features_fused += fused
+        self._features_gated += gated
+        horizon = stamp_ns - round(self.config.window_s * 1e9)
+        while self._features and self._features[0][0] <= horizon:
+            _, f, g = self._features.popleft()
+            self._features_fused -= f
+            self._features_gated -= g
 
     def add(self, stamp_ns: int, nis_sum: float, dof: int, gated: int) -> None:
         """One fusion step: the summed NIS of the fused contacts, their rows, and how many
@@ -115,6 +132,8 @@ class HealthMonitor:
         out = HealthMonitor(self.config)
         out._window = deque(self._window)
         out._nis, out._dof, out._gated = self._nis, self._dof, self._gated
+        out._features = deque(self._features)
+        out._features_fused, out._features_gated = self._features_fused, self._features_gated
         return out
 
     def report(self, stamp_ns: int) -> HealthReport:
@@ -129,4 +148,4 @@ class HealthMonitor:
             state = Health.DEGRADED
         else:
             state = Health.OK
-        return HealthReport(state, ratio, bound, dof)
+        return HealthReport(state, ratio, bound, dof, self._features_fused, self._features_gated)
