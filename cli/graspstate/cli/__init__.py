@@ -22,7 +22,7 @@ EXTRA_OF = {"mujoco": "sim", "cv2": "vision", "matplotlib": "plots", "coacd": "d
 # command -> (module under graspstate.cli, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("demo", "run the main job on a shipped recording and print the error table"),
-    "models": ("models", "load the hand and objects (pinocchio/coal, MuJoCo); add-object: from a mesh"),
+    "models": ("models", "load the hand and objects in pinocchio/coal and MuJoCo; add-object"),
     "info": ("info", "channels, message counts, rates and time span of an MCAP recording"),
     "sim": ("sim", "simulate one of the paper's experiments and write an MCAP recording"),
     "eval": ("eval", "run the estimator offline on recordings and score it against ground truth"),
