@@ -7,6 +7,7 @@ nothing hand-specific can hide in ``HandModel``.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import coal
@@ -25,8 +26,18 @@ from graspstate.common.frames import (
     pose_error,
     transform_points,
 )
-from graspstate.common.models import make_hand
-from graspstate.common.models.hand import DEFAULT_HAND_URDF, HandModel, LinkGeometry
+from graspstate.common.models import make_hand, make_tripod
+from graspstate.common.models.hand import (
+    DEFAULT_HAND_URDF,
+    HandModel,
+    LinkGeometry,
+    UrdfError,
+    check_urdf,
+    hand_model_id,
+    resolve_hand_urdf,
+    shipped_hand_names,
+    shipped_hand_urdf,
+)
 
 FLEX = ("mcp", "pip", "dip")
 FINGERS = ("index", "middle", "ring")
@@ -43,7 +54,14 @@ def gripper(tmp_path_factory: pytest.TempPathFactory) -> HandModel:
     return HandModel.from_urdf(make_hand.write_gripper_urdf(tmp_path_factory.mktemp("gripper")))
 
 
-@pytest.fixture(params=["hand", "gripper"])
+@pytest.fixture(scope="module")
+def tripod() -> HandModel:
+    urdf = shipped_hand_urdf("tripod3")
+    assert urdf is not None
+    return HandModel.from_urdf(urdf)
+
+
+@pytest.fixture(params=["hand", "gripper", "tripod"])
 def model(request: pytest.FixtureRequest) -> HandModel:
     return request.getfixturevalue(request.param)
 
@@ -85,6 +103,17 @@ def test_generated_files_are_current_and_deterministic(tmp_path: Path) -> None:
     for rel in new:
         assert (tmp_path / rel).read_bytes() == (shipped / rel).read_bytes(), f"{rel} is stale"
     assert out.name == DEFAULT_HAND_URDF.name
+
+
+def test_tripod_files_are_current_and_deterministic(tmp_path: Path) -> None:
+    out = make_tripod.write_tripod_urdf(tmp_path)
+    shipped = make_tripod.OUT_DIR
+    new = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*") if p.is_file())
+    old = sorted(p.relative_to(shipped) for p in shipped.rglob("*") if p.is_file())
+    assert new == old, "rerun python -m graspstate.common.models.make_tripod"
+    for rel in new:
+        assert (tmp_path / rel).read_bytes() == (shipped / rel).read_bytes(), f"{rel} is stale"
+    assert out.name == "tripod3.urdf"
 
 
 def test_meshes_are_small_convex_and_relative() -> None:
@@ -360,7 +389,8 @@ def test_hull_vertices_follow_pinocchio_geometry_placements(model: HandModel) ->
                     transform_points(X[i], v))
                 assert d.max() < 1e-9, lk.name
                 checked += 1
-    assert checked >= len(model.links) - 2
+    n_mesh = sum(isinstance(go.geometry, coal.BVHModelBase) for go in gm.geometryObjects)
+    assert checked == n_mesh >= len(model.links) - 3
 
 
 def test_bounding_spheres_hold_every_vertex(model: HandModel) -> None:
@@ -473,3 +503,112 @@ def test_thumb_pad_meets_fingertip_pad_away_from_the_palm(hand: HandModel, finge
     assert min(pt[2], pf[2]) - 0.0125 >= 0.060, (pt, pf)
     for link in ("thumb_distal", "thumb_proximal", f"{finger}_distal", f"{finger}_middle"):
         assert signed_distance(hand, X, 0, hand.link_index(link)) > 0.0, link
+
+
+# ----- a second hand, shipped hands by name, URDF errors -------------------------------------
+
+def test_tripod_is_another_shape(tripod: HandModel, hand: HandModel) -> None:
+    assert tripod.nq == 9 and set(tripod.joint_names).isdisjoint(hand.joint_names)
+    assert tripod.root_link == "base_plate" and hand.root_link == "palm"
+    assert tripod.leaf_links == ("f1_distal", "f2_distal", "f3_distal")
+    assert set(hand.leaf_links) == {"thumb_distal", "index_distal", "middle_distal",
+                                    "ring_distal"}
+    assert np.all(tripod.q_lower < tripod.q_upper) and np.all(tripod.effort_limit > 0.0)
+
+
+def test_shipped_hands_by_name_and_id(tmp_path: Path) -> None:
+    tripod = shipped_hand_urdf("tripod3")
+    assert tripod is not None and tripod.is_file()
+    assert shipped_hand_names() == ("graspstate_hand", "tripod3")
+    assert shipped_hand_urdf("tripod3.urdf") == tripod
+    assert shipped_hand_urdf("graspstate_hand") == DEFAULT_HAND_URDF
+    assert shipped_hand_urdf("nosuch") is None and shipped_hand_urdf("../tripod3") is None
+    # Recordings name shipped hands by file name, others by absolute path; both resolve back.
+    assert hand_model_id(tripod) == "tripod3.urdf"
+    assert hand_model_id(DEFAULT_HAND_URDF) == "graspstate_hand.urdf"
+    mine = tmp_path / "tripod3.urdf"  # a user's file of the same name is not the shipped one
+    mine.write_text(tripod.read_text())
+    assert hand_model_id(mine) == str(mine.resolve())
+    assert resolve_hand_urdf(str(mine)) == mine.resolve()
+    assert resolve_hand_urdf("tripod3.urdf") == tripod  # a bare name: the shipped hand
+    cwd = Path.cwd()
+    try:  # ... unless a command's --hand names a file there
+        os.chdir(tmp_path)
+        assert resolve_hand_urdf("tripod3.urdf") == tripod
+        assert resolve_hand_urdf("tripod3.urdf", files_first=True) == mine.resolve()
+    finally:
+        os.chdir(cwd)
+    assert resolve_hand_urdf("tripod3") == tripod
+    assert resolve_hand_urdf("/old/install/graspstate_hand.urdf") == DEFAULT_HAND_URDF
+    with pytest.raises(FileNotFoundError, match="graspstate_hand, tripod3"):
+        resolve_hand_urdf("nosuch")
+
+
+_BOX = '<collision><geometry><box size="0.02 0.02 0.02"/></geometry></collision>'
+
+
+def _urdf(tmp_path: Path, *, base: str = _BOX, finger: str = _BOX,
+          joint: str = '<limit lower="0" upper="1" effort="1" velocity="1"/>',
+          kind: str = "revolute", extra: str = "") -> Path:
+    """A two-link robot: ``base`` and ``finger`` (their collision elements as given), joined by
+    ``j1`` of type ``kind`` with ``joint`` inside; ``extra`` appended to the robot."""
+    path = tmp_path / "robot.urdf"
+    path.write_text(f"""<?xml version="1.0"?>
+<robot name="two">
+  <link name="base">{base}</link>
+  <link name="finger">{finger}</link>
+  <joint name="j1" type="{kind}">
+    <parent link="base"/><child link="finger"/>
+    <origin xyz="0 0 0.05" rpy="0 0 0"/><axis xyz="1 0 0"/>
+    {joint}
+  </joint>
+  {extra}
+</robot>
+""")
+    return path
+
+
+def test_a_good_two_link_urdf_loads(tmp_path: Path) -> None:
+    m = HandModel.from_urdf(_urdf(tmp_path))
+    assert m.joint_names == ("j1",) and [lk.name for lk in m.links] == ["base", "finger"]
+    assert m.root_link == "base" and m.leaf_links == ("finger",)
+
+
+@pytest.mark.parametrize(("kwargs", "named", "what"), [
+    ({"base": "", "finger": ""}, "base", "no link has collision geometry"),
+    ({"joint": ""}, "joint 'j1'", "has no <limit"),
+    ({"joint": '<limit effort="1" velocity="1"/>'}, "joint 'j1'", "has no <limit"),
+    ({"joint": '<limit lower="0" upper="1" velocity="1"/>'}, "joint 'j1'", "has no effort"),
+    ({"joint": '<limit lower="1" upper="0" effort="1" velocity="1"/>'}, "joint 'j1'",
+     "lower < upper"),
+    ({"kind": "floating"}, "joint 'j1'", "is floating"),
+    ({"kind": "planar"}, "joint 'j1'", "is planar"),
+    ({"extra": '<link name="tip">' + _BOX + '</link><joint name="j2" type="revolute">'
+               '<parent link="finger"/><child link="tip"/><axis xyz="1 0 0"/>'
+               '<limit lower="0" upper="1" effort="1" velocity="1"/>'
+               '<mimic joint="j1" multiplier="1"/></joint>'}, "joint 'j2'", "mimic"),
+    ({"finger": '<collision><geometry><mesh filename="meshes/gone.obj"/></geometry>'
+                '</collision>'}, "link 'finger'", "collision mesh 'meshes/gone.obj' not found"),
+    ({"finger": '<collision><geometry><mesh filename="package://nopkg/gone.stl"/>'
+                '</geometry></collision>'}, "link 'finger'", "package folders searched"),
+    ({"finger": '<collision><geometry><capsule radius="0.01" length="0.02"/></geometry>'
+                '</collision>'}, "link 'finger'", "<capsule> is not supported"),
+    ({"extra": '<joint name="j3" type="fixed"><parent link="base"/><child link="nowhere"/>'
+               '</joint>'}, "joint 'j3'", "child link 'nowhere'"),
+])
+def test_urdf_errors_name_the_joint_or_link(tmp_path: Path, kwargs: dict[str, str], named: str,
+                                            what: str) -> None:
+    path = _urdf(tmp_path, **kwargs)
+    for load in (check_urdf, HandModel.from_urdf):
+        with pytest.raises(UrdfError) as err:
+            load(path)
+        assert named in str(err.value) and what in str(err.value), str(err.value)
+        assert str(path) in str(err.value)
+
+
+def test_a_joint_moving_no_collision_geometry_is_a_warning(tmp_path: Path) -> None:
+    path = _urdf(tmp_path, finger="")
+    warnings = check_urdf(path)
+    assert len(warnings) == 1 and "joint 'j1'" in warnings[0]
+    m = HandModel.from_urdf(path)  # still usable: its bias stays at its prior
+    assert m.joint_names == ("j1",) and [lk.name for lk in m.links] == ["base"]

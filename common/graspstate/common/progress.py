@@ -62,7 +62,7 @@ class Progress:
         self.close()
 
     def advance(self, n: int = 1, detail: str = "") -> None:
-        """``n`` more steps done; ``detail`` (e.g. the recording just finished) is shown with them."""
+        """``n`` more steps done; ``detail`` (e.g. the recording just done) is shown with them."""
         self.done = min(self.total, self.done + n) if self.total else self.done + n
         if not self.enabled:
             return

@@ -11,23 +11,52 @@ origin). Poses are 4x4 matrices ``X_AB``; lengths in metres, angles in radians.
 Joint coordinates: ``q`` holds one value per movable joint, in ``joint_names`` order (pinocchio's
 order, the order of ``JointState.q_rad``): radians for revolute and continuous joints, metres for
 prismatic ones. A continuous joint's angle is unbounded (limits +-inf).
+
+What a URDF must be for the estimator (:func:`check_urdf`, run by :meth:`HandModel.from_urdf`;
+each error names the joint or link, as :class:`UrdfError`):
+
+- joints: ``revolute`` and ``prismatic`` with ``<limit lower upper effort velocity>`` (finite,
+  lower < upper; every ``<limit>`` needs ``effort`` and ``velocity``, as URDF says; the
+  simulator needs ``effort`` > 0), ``continuous`` or ``fixed``; no ``floating`` or ``planar``
+  joint (one value per joint) and no ``<mimic>`` (a coupled joint is not an independent
+  coordinate, which the EKF's bias per joint assumes);
+- collision geometry: at least one link has some (contacts are found between collision shapes);
+  ``box``, ``cylinder``, ``sphere`` or ``mesh`` (a mesh file must exist). A link without
+  collision geometry is allowed (a palm mount, a knuckle between two joints, a tool frame), but
+  a movable joint whose child and descendants all lack it can never be seen in a contact: that
+  is logged as a warning naming the joint (its bias stays at its prior).
+
+Hands: the project hand (:data:`DEFAULT_HAND_URDF`) and any hand shipped as data under
+``graspstate/common/models/hands/<name>/<name>.urdf`` (:data:`SHIPPED_HANDS_DIR`) are named in
+recordings by their file name (:func:`hand_model_id`) and found again by
+:func:`resolve_hand_urdf`; any other URDF by its path.
 """
 
 from __future__ import annotations
 
+import os
+import xml.etree.ElementTree as ET
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from urllib.parse import urlparse
 
 import coal
 import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
+from graspstate.common.log import get_logger
 from graspstate.common.resources import package_path
 
 F64 = NDArray[np.float64]
+_LOG = get_logger("models.hand")
 # Written by graspstate.common.models.make_hand (not imported: it pulls in trimesh and scipy).
 DEFAULT_HAND_URDF: Path = package_path("graspstate.common.models", "hand", "graspstate_hand.urdf")
+# Further hands shipped as data: <name>/<name>.urdf with their meshes beside them.
+SHIPPED_HANDS_DIR: Path = package_path("graspstate.common.models", "hands")
+_SUPPORTED_JOINTS = ("revolute", "continuous", "prismatic", "fixed")
+_SUPPORTED_GEOMETRY = ("box", "cylinder", "sphere", "mesh")
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 # Facets around a sphere, cylinder or capsule primitive turned into a hull. The hull's vertices
 # lie on the surface, so it is inscribed: at most r (1 - cos(pi / 16)) ~ 2 % of r inside.
@@ -114,8 +143,11 @@ def _link_geometries(model: pin.Model, geom_model: pin.GeometryModel) -> tuple[L
         # pinocchio places geometry in the parent *joint* frame J: X_FS = X_JF^-1 X_JS.
         X_JF = model.frames[go.parentFrame].placement
         X_FS = (X_JF.inverse() * go.placement).homogeneous
-        by_frame.setdefault(go.parentFrame, []).append((_convex_hull(_points_of(go.geometry)),
-                                                        X_FS))
+        try:
+            hull = _convex_hull(_points_of(go.geometry))
+        except ValueError as exc:
+            raise UrdfError(f"link {model.frames[go.parentFrame].name!r}: {exc}") from exc
+        by_frame.setdefault(go.parentFrame, []).append((hull, X_FS))
     links = []
     for fid in sorted(by_frame):
         shapes = tuple(s for s, _ in by_frame[fid])
@@ -131,25 +163,229 @@ def _link_geometries(model: pin.Model, geom_model: pin.GeometryModel) -> tuple[L
     return tuple(links)
 
 
+class UrdfError(ValueError):
+    """A URDF the estimator cannot use; the message names the file and the joint or link."""
+
+
+def package_search_dirs(urdf_dir: Path, package_dirs: Sequence[Path | str] = ()) -> list[Path]:
+    """Where ``package://NAME/...`` URIs are looked up (``<dir>/NAME/...``), in order: the
+    given ``package_dirs``, then the URDF's folder and the two above it (a ROS package's
+    ``NAME/urdf/x.urdf`` beside ``NAME/meshes/``), then ``$ROS_PACKAGE_PATH``."""
+    ros = [Path(p) for p in os.environ.get("ROS_PACKAGE_PATH", "").split(os.pathsep) if p]
+    out: list[Path] = []
+    for d in (*map(Path, package_dirs), urdf_dir, urdf_dir.parent, urdf_dir.parent.parent, *ros):
+        d = d.resolve()
+        if d not in out:
+            out.append(d)
+    return out
+
+
+def _mesh_path(filename: str, urdf_dir: Path, package_dirs: Sequence[Path | str]) -> Path | None:
+    """Where a ``<mesh filename>`` lies (None: a ``package://`` URI found in no folder of
+    :func:`package_search_dirs`)."""
+    url = urlparse(filename)
+    if url.scheme == "package":
+        rel = Path(url.netloc) / url.path.lstrip("/")
+        for d in package_search_dirs(urdf_dir, package_dirs):
+            if (d / rel).is_file():
+                return d / rel
+        return None
+    if url.scheme == "file":
+        return Path(url.path)
+    path = Path(filename)
+    return path if path.is_absolute() else urdf_dir / path
+
+
+def check_urdf(path: Path | str, package_dirs: tuple[Path, ...] = ()) -> list[str]:
+    """Check that the URDF at ``path`` is one the estimator can use (rules in the module text).
+
+    Raises :class:`UrdfError` naming the file and the first joint or link at fault; returns the
+    warnings (movable joints that move no collision geometry), also logged.
+    """
+    path = Path(path)
+    try:
+        root = ET.parse(path).getroot()
+    except (OSError, ET.ParseError) as exc:
+        raise UrdfError(f"{path}: cannot read the URDF: {exc}") from exc
+    if root.tag != "robot":
+        raise UrdfError(f"{path}: the root element is <{root.tag}>, expected <robot>")
+    links = {lk.get("name", ""): lk for lk in root.findall("link")}
+    with_collision: set[str] = set()
+    for name, lk in links.items():
+        for k, col in enumerate(lk.findall("collision")):
+            geom = col.find("geometry")
+            kinds = [] if geom is None else [g.tag for g in geom]
+            if len(kinds) != 1:
+                raise UrdfError(f"{path}: link {name!r}: collision element {k} has "
+                                f"{len(kinds)} geometries, expected one")
+            if kinds[0] not in _SUPPORTED_GEOMETRY:
+                raise UrdfError(f"{path}: link {name!r}: collision geometry <{kinds[0]}> is not "
+                                f"supported (use one of {', '.join(_SUPPORTED_GEOMETRY)})")
+            if kinds[0] == "mesh":
+                assert geom is not None
+                mesh = geom[0].get("filename", "")
+                found = _mesh_path(mesh, path.parent, package_dirs)
+                if found is None:
+                    dirs = ", ".join(str(d) for d in package_search_dirs(path.parent,
+                                                                         package_dirs))
+                    raise UrdfError(f"{path}: link {name!r}: collision mesh {mesh!r} not found "
+                                    f"(package folders searched: {dirs})")
+                if not found.is_file():
+                    raise UrdfError(f"{path}: link {name!r}: collision mesh {mesh!r} not found "
+                                    f"(looked at {found})")
+            with_collision.add(name)
+    children: dict[str, list[tuple[str, str]]] = {}  # parent link -> (joint, child link)
+    movable: list[tuple[str, str]] = []  # (joint, child link)
+    for j in root.findall("joint"):
+        name, kind = j.get("name", ""), j.get("type", "")
+        if kind not in _SUPPORTED_JOINTS:
+            raise UrdfError(f"{path}: joint {name!r} is {kind or 'untyped'}: only "
+                            f"{', '.join(_SUPPORTED_JOINTS)} joints are supported (one "
+                            "coordinate per joint)")
+        mimic = j.find("mimic")
+        if mimic is not None:
+            raise UrdfError(f"{path}: joint {name!r} mimics joint {mimic.get('joint')!r}: mimic "
+                            "(coupled) joints are not supported; make it an independent joint")
+        parent, child = j.find("parent"), j.find("child")
+        p_name = "" if parent is None else parent.get("link", "")
+        c_name = "" if child is None else child.get("link", "")
+        for role, link in (("parent", p_name), ("child", c_name)):
+            if link not in links:
+                raise UrdfError(f"{path}: joint {name!r}: {role} link {link!r} is not in the URDF")
+        limit = j.find("limit")
+        if limit is not None:
+            for attr in ("effort", "velocity"):  # urdfdom (pinocchio's parser) needs both
+                if limit.get(attr) is None:
+                    raise UrdfError(f"{path}: joint {name!r}: <limit> has no {attr}=... (URDF "
+                                    f"requires it; effort in N m or N, velocity in rad/s or "
+                                    "m/s)")
+        if kind in ("revolute", "prismatic"):
+            lo = None if limit is None else limit.get("lower")
+            hi = None if limit is None else limit.get("upper")
+            if lo is None or hi is None:
+                raise UrdfError(f"{path}: joint {name!r} ({kind}) has no <limit lower=... "
+                                "upper=...>: the estimator needs the joint's range")
+            try:
+                lo_v, hi_v = float(lo), float(hi)
+            except ValueError:
+                raise UrdfError(f"{path}: joint {name!r}: limits {lo!r}, {hi!r} are not "
+                                "numbers") from None
+            if not (np.isfinite(lo_v) and np.isfinite(hi_v) and lo_v < hi_v):
+                raise UrdfError(f"{path}: joint {name!r}: limits lower {lo_v:g} upper "
+                                f"{hi_v:g}: expected finite values with lower < upper")
+        children.setdefault(p_name, []).append((name, c_name))
+        if kind != "fixed":
+            movable.append((name, c_name))
+    if not with_collision:
+        raise UrdfError(f"{path}: no link has collision geometry (links: {', '.join(links)}): "
+                        "the estimator finds contacts between collision shapes")
+
+    def sees_collision(link: str) -> bool:
+        return link in with_collision or any(sees_collision(c) for _, c in
+                                             children.get(link, []))
+
+    warnings = [f"{path.name}: joint {j!r} moves no link with collision geometry (its child "
+                f"{c!r} and what hangs below it have none): no contact can ever involve it"
+                for j, c in movable if not sees_collision(c)]
+    for w in warnings:
+        _LOG.warning("%s", w)
+    return warnings
+
+
+def _is_below(path: Path, folder: Path) -> bool:
+    try:
+        path.resolve().relative_to(folder.resolve())
+    except ValueError:
+        return False
+    return True
+
+
+def hand_model_id(urdf: Path | str) -> str:
+    """How a recording (``SceneInit.hand_model``) names the hand of ``urdf``: a shipped hand by
+    its file name (``graspstate_hand.urdf``, ``<name>.urdf`` of :data:`SHIPPED_HANDS_DIR`), found
+    in the installed package by whoever reads it; any other URDF by its absolute path."""
+    path = Path(urdf).resolve()
+    if path == DEFAULT_HAND_URDF.resolve():
+        return DEFAULT_HAND_URDF.name
+    if _is_below(path, SHIPPED_HANDS_DIR) and shipped_hand_urdf(path.name) == path:
+        return path.name
+    return str(path)
+
+
+def shipped_hand_urdf(name: str) -> Path | None:
+    """The shipped hand called ``name`` (its URDF file name or stem: ``graspstate_hand``,
+    ``tripod3.urdf``), or None."""
+    stem = name[:-5] if name.endswith(".urdf") else name
+    if not stem or "/" in stem or "\\" in stem:
+        return None
+    if stem == DEFAULT_HAND_URDF.stem:
+        return DEFAULT_HAND_URDF
+    path = SHIPPED_HANDS_DIR / stem / f"{stem}.urdf"
+    return path.resolve() if path.is_file() else None
+
+
+def shipped_hand_names() -> tuple[str, ...]:
+    """Stems of every shipped hand (the project hand first)."""
+    extra = sorted(p.name for p in SHIPPED_HANDS_DIR.iterdir()
+                   if (p / f"{p.name}.urdf").is_file()) if SHIPPED_HANDS_DIR.is_dir() else []
+    return (DEFAULT_HAND_URDF.stem, *extra)
+
+
+def resolve_hand_urdf(name_or_path: Path | str, *, files_first: bool = False) -> Path:
+    """The URDF that ``name_or_path`` means.
+
+    As a recording names it (``SceneInit.hand_model``, the default): a bare file name or stem
+    of a shipped hand (:func:`shipped_hand_urdf`) is that hand, wherever the package is
+    installed; else an existing file (absolute, or relative to the working directory); else a
+    shipped hand by the path's file name (recordings of another install name the project hand
+    with a folder). With ``files_first`` (a command's ``--hand`` argument), an existing file
+    comes first, so a user's ``./tripod3.urdf`` is not the shipped hand of that name.
+    ``FileNotFoundError`` naming the shipped hands when neither applies."""
+    path = Path(name_or_path)
+    shipped = shipped_hand_urdf(path.name)
+    if files_first and path.is_file():
+        return path.resolve()
+    if shipped is not None and len(path.parts) == 1:  # a bare name: the shipped hand first
+        return shipped
+    if path.is_file():
+        return path.resolve()
+    if shipped is not None:
+        return shipped
+    raise FileNotFoundError(f"hand {str(name_or_path)!r} is neither a URDF file nor a shipped "
+                            f"hand ({', '.join(shipped_hand_names())})")
+
+
 class HandModel:
     """A hand (or any fixed-base robot) from a URDF: immutable after :meth:`from_urdf`.
 
     Attributes: ``urdf_path``, ``name``, ``joint_names`` (movable joints in q order), ``nq``,
-    ``q_lower`` / ``q_upper`` (nq,) rad or m, ``effort_limit`` (nq,) N m or N, and ``links`` (every
+    ``q_lower`` / ``q_upper`` (nq,) rad or m, ``effort_limit`` (nq,) N m or N, ``links`` (every
     link with collision geometry, in pinocchio's frame order: a depth-first walk of the tree from
-    the root link). Setting an attribute raises ``AttributeError``; arrays are read-only.
+    the root link), ``package_dirs`` (where ``package://`` URIs are looked up), ``root_link``
+    (the name of the URDF's root link, frame P) and ``leaf_links`` (the names of the entries of
+    ``links`` with no other entry further out on their branch: the fingertips). Setting an
+    attribute raises ``AttributeError``; arrays are read-only.
     """
 
-    def __init__(self, urdf_path: Path, model: pin.Model, links: tuple[LinkGeometry, ...]) -> None:
+    def __init__(self, urdf_path: Path, model: pin.Model, links: tuple[LinkGeometry, ...],
+                 package_dirs: tuple[Path, ...] = ()) -> None:
         self.urdf_path = urdf_path
+        self.package_dirs: tuple[Path, ...] = tuple(package_dirs)
         self.name: str = model.name
         self._model = model
         joints = list(model.joints)[1:]
         self.joint_names: tuple[str, ...] = tuple(model.names[1:])
         self.nq: int = model.nv
-        if any(j.nv != 1 for j in joints):
-            raise ValueError(f"{urdf_path}: only 1-DoF joints (revolute, continuous, prismatic) "
-                             "are supported")
+        for name, j in zip(self.joint_names, joints, strict=True):
+            if j.nv != 1:
+                raise UrdfError(f"{urdf_path}: joint {name!r} has {j.nv} degrees of freedom: "
+                                "only 1-DoF joints (revolute, continuous, prismatic) are "
+                                "supported")
+        if not links:
+            raise UrdfError(f"{urdf_path}: no link has collision geometry")
+        # The root link (frame P): the first BODY frame, attached to the universe.
+        self.root_link: str = next(f.name for f in model.frames
+                                   if f.type == pin.FrameType.BODY and f.parentJoint == 0)
         # Continuous joints are stored as (cos, sin) by pinocchio (nq 2, nv 1).
         self._idx_q = np.array([j.idx_q for j in joints])
         self._cont = [(j.idx_q, j.idx_v) for j in joints if j.nq == 2]
@@ -170,6 +406,11 @@ class HandModel:
                 moves[i, 0, model.joints[j].idx_v] = 1.0
         moves.flags.writeable = False
         self._moves = moves
+        # Leaves: links no other link of ``links`` lies further out from (fingertips).
+        parent_joint = [model.frames[lk.frame_id].parentJoint for lk in links]
+        self.leaf_links: tuple[str, ...] = tuple(
+            lk.name for lk, jl in zip(links, parent_joint, strict=True)
+            if not any(jm != jl and jl in model.supports[jm] for jm in parent_joint))
         self._frozen = True
 
     def __setattr__(self, name: str, value: object) -> None:
@@ -179,14 +420,28 @@ class HandModel:
 
     @classmethod
     def from_urdf(cls, path: Path | str, package_dirs: tuple[Path, ...] = ()) -> HandModel:
-        """Load the URDF at ``path``; mesh paths resolve against its folder (and
-        ``package_dirs`` for ``package://`` URIs). The root link is taken as the palm frame P."""
+        """Load the URDF at ``path``; mesh paths resolve against its folder, ``package://``
+        URIs as :func:`package_search_dirs` says (``package_dirs`` first). The root link is
+        taken as the palm frame P.
+
+        Raises :class:`UrdfError` naming the joint or link for a URDF the estimator cannot use
+        (:func:`check_urdf`)."""
         path = Path(path).resolve()
-        model = pin.buildModelFromUrdf(str(path))
-        dirs = [str(path.parent), *(str(Path(d).resolve()) for d in package_dirs)]
-        geom_model = pin.buildGeomFromUrdf(model, str(path), pin.GeometryType.COLLISION,
-                                           package_dirs=dirs)
-        return cls(path, model, _link_geometries(model, geom_model))
+        check_urdf(path, package_dirs)
+        dirs = [str(d) for d in package_search_dirs(path.parent, package_dirs)]
+        try:
+            model = pin.buildModelFromUrdf(str(path))
+            geom_model = pin.buildGeomFromUrdf(model, str(path), pin.GeometryType.COLLISION,
+                                               package_dirs=dirs)
+        except (ValueError, RuntimeError) as exc:  # urdfdom's details go to stderr
+            raise UrdfError(f"{path}: pinocchio cannot read it: {exc}") from exc
+        return cls(path, model, _link_geometries(model, geom_model),
+                   tuple(Path(d).resolve() for d in package_dirs))
+
+    def mesh_file(self, filename: str) -> Path | None:
+        """Where the URDF's ``<mesh filename>`` lies (relative to the URDF's folder, or a
+        ``package://`` URI looked up there and in ``package_dirs``); None if in no folder."""
+        return _mesh_path(filename, self.urdf_path.parent, self.package_dirs)
 
     @property
     def pin_model(self) -> pin.Model:

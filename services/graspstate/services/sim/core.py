@@ -29,6 +29,7 @@ from numpy.typing import NDArray
 from graspstate.common import frames
 from graspstate.common.messages import Message, truth_key
 from graspstate.common.models.hand import DEFAULT_HAND_URDF, HandModel
+from graspstate.common.models.hand import hand_model_id as hand_id
 from graspstate.services.sim import driver as drv
 from graspstate.services.sim import realism as rl
 from graspstate.services.sim.events import SlipDriver, SlipEvent
@@ -43,13 +44,11 @@ START_NS = 1_700_000_000_000_000_000  # the robot's clock at the start of every 
 
 
 def hand_model_id(urdf: Path) -> str:
-    """What SceneInit names as the hand model: the shipped hand by its file name
-    (``graspstate_hand.urdf``, found in the installed package by whoever reads it), any other
-    URDF by its absolute path."""
-    path = Path(urdf).resolve()
-    if path == DEFAULT_HAND_URDF.resolve():
-        return DEFAULT_HAND_URDF.name
-    return str(path)
+    """What SceneInit names as the hand model: a shipped hand by its file name
+    (``graspstate_hand.urdf``, ``tripod3.urdf``: found in the installed package by whoever
+    reads it), any other URDF by its absolute path (:func:`graspstate.common.models.hand.
+    hand_model_id`)."""
+    return hand_id(urdf)
 
 
 @dataclass(frozen=True)

@@ -7,18 +7,24 @@ its own warped fields. Thresholds are in mm and deg (reports), computed from SI 
 
 Every experiment: from ``held_from_s`` on, the object stays in the hand (drift in P < 30 mm), at
 least two hand links touch it in more than 95 % of the samples, and at the end it is off the
-table (lifted). Then the experiment's own motion (see :data:`MOTION_CHECKS`).
+table (lifted). Then the experiment's own motion (see :data:`MOTION_CHECKS`), for a scenario
+that names one (``Scenario.motion_check``: the paper's five; a scenario file has none).
+
+Hand links are taken from the hand's model, not by name: the palm is its root link, the
+fingertips its leaf links (``HandModel.root_link``, ``HandModel.leaf_links``).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
 
 from graspstate.common import frames
 from graspstate.common.messages import GroundTruth
+from graspstate.common.models.hand import DEFAULT_HAND_URDF, HandModel
 from graspstate.services.sim.scenarios import Scenario
 
 F64 = NDArray[np.float64]
@@ -32,13 +38,22 @@ MAX_PUSH_HEIGHT_CHANGE_M = 0.005
 MAX_PUSH_TILT_DEG = 5.0
 MIN_REVERSALS = 3
 REVERSAL_DEG = 5.0
-FINGERTIP_LINKS = ("thumb_distal", "index_distal", "middle_distal", "ring_distal")
+
+
+@lru_cache(maxsize=1)
+def _project_hand() -> HandModel:
+    return HandModel.from_urdf(DEFAULT_HAND_URDF)
 
 
 class _Run:
-    """Ground truth of a run with times (s) from the start stamp."""
+    """Ground truth of a run with times (s) from the start stamp; the hand's palm (root link)
+    and fingertip (leaf link) names."""
 
-    def __init__(self, truth: Sequence[GroundTruth], start_ns: int) -> None:
+    def __init__(self, truth: Sequence[GroundTruth], start_ns: int,
+                 hand: HandModel | None = None) -> None:
+        hand = hand or _project_hand()
+        self.palm = hand.root_link
+        self.fingertips = frozenset(hand.leaf_links)
         self.truth = list(truth)
         self.t = np.array([(g.stamp_ns - start_ns) * 1e-9 for g in self.truth])
         self.X = np.array([g.X_PO.matrix() for g in self.truth]) if self.truth else np.zeros(
@@ -78,11 +93,13 @@ def _window(sc: Scenario) -> tuple[float, float]:
 
 
 def _non_distal(run: _Run, idx: NDArray[np.int64]) -> set[str]:
-    return {k for i in idx for k in run.truth[i].contact_links if k not in FINGERTIP_LINKS}
+    return {k for i in idx for k in run.truth[i].contact_links if k not in run.fingertips}
 
 
 def _palm_share(run: _Run, idx: NDArray[np.int64]) -> float:
-    return float(np.mean(["palm" in run.truth[i].contact_links for i in idx])) if len(idx) else 0.0
+    if not len(idx):
+        return 0.0
+    return float(np.mean([run.palm in run.truth[i].contact_links for i in idx]))
 
 
 def _ketchup(sc: Scenario, run: _Run) -> list[str]:
@@ -153,10 +170,11 @@ MOTION_CHECKS: dict[str, Callable[[Scenario, _Run], list[str]]] = {
 
 
 def check_experiment(scenario: Scenario, truth: Sequence[GroundTruth],
-                     start_ns: int) -> list[str]:
+                     start_ns: int, hand: HandModel | None = None) -> list[str]:
     """Problems (human-readable) that make ``truth`` not a valid run of ``scenario``; empty when
-    it is one. ``start_ns`` is the run's start stamp (``SceneInit.stamp_ns``)."""
-    run = _Run(truth, start_ns)
+    it is one. ``start_ns`` is the run's start stamp (``SceneInit.stamp_ns``); ``hand`` the
+    simulated hand (default: the project hand)."""
+    run = _Run(truth, start_ns, hand)
     sc = scenario
     if len(run.truth) < 2:
         return [f"{sc.name}: no ground truth"]
@@ -176,12 +194,18 @@ def check_experiment(scenario: Scenario, truth: Sequence[GroundTruth],
     arm_rise = float(sc.keyframes[-1].arm_W[2] - sc.keyframes[0].arm_W[2])
     if arm_rise + rise < MIN_LIFT_M:
         out.append(f"{sc.name}: not lifted ({(arm_rise + rise) * 1e3:.0f} mm above its start)")
-    return out + MOTION_CHECKS[sc.name](sc, run)
+    if sc.motion_check is None:
+        return out
+    if sc.motion_check not in MOTION_CHECKS:
+        raise ValueError(f"scenario {sc.name}: unknown motion check {sc.motion_check!r} "
+                         f"(known: {', '.join(MOTION_CHECKS)})")
+    return out + MOTION_CHECKS[sc.motion_check](sc, run)
 
 
-def figures(scenario: Scenario, truth: Sequence[GroundTruth], start_ns: int) -> dict[str, float]:
+def figures(scenario: Scenario, truth: Sequence[GroundTruth], start_ns: int,
+            hand: HandModel | None = None) -> dict[str, float]:
     """The measured figures behind :func:`check_experiment` (mm, deg, shares), for reports."""
-    run = _Run(truth, start_ns)
+    run = _Run(truth, start_ns, hand)
     sc = scenario
     out: dict[str, float] = {}
     held = run.between(sc.held_from_s, np.inf)

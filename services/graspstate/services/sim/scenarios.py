@@ -81,6 +81,9 @@ class Scenario:
     object_friction: float | None = None
     supports: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...] = ()
     motion_window: str | None = None  # the entry of ``windows`` with the experiment's motion
+    # Which of the paper's experiments' motion checks judge a run (a key of
+    # experiment_checks.MOTION_CHECKS); None: only the checks every experiment has.
+    motion_check: str | None = None
 
     def scene_spec(self, hand_urdf: Path) -> SceneSpec:
         """The scene at the start of the run."""
@@ -168,7 +171,8 @@ def ketchup() -> Scenario:
             _kf(6.5, held, 0.06), _kf(20.0, held, 0.06))
     return Scenario("ketchup", "ketchup", ketchup.__doc__ or "", X_WP, X_WO, keys, SIDE_CAMERA,
                     held_from_s=4.0, lift_from_s=4.0, torque_scale=0.3, object_friction=1.0,
-                    init_offset_P=_offset_up_in_P(R_SIDE, 0.020), windows={"grasp": (0.0, 4.0)})
+                    init_offset_P=_offset_up_in_P(R_SIDE, 0.020), windows={"grasp": (0.0, 4.0)},
+                    motion_check="ketchup")
 
 
 def water() -> Scenario:
@@ -205,7 +209,8 @@ def water() -> Scenario:
              Keyframe(t + 7.5, held, lifted), Keyframe(20.0, held, lifted)]
     return Scenario("water", "water", water.__doc__ or "", X_WP, X_WO, tuple(keys), SIDE_CAMERA,
                     held_from_s=t + 4.5, lift_from_s=t + 5.0, torque_scale=0.3,
-                    windows={"push": (2.0, pull_end_s)}, motion_window="push")
+                    windows={"push": (2.0, pull_end_s)}, motion_window="push",
+                    motion_check="water")
 
 
 def shampoo() -> Scenario:
@@ -227,7 +232,7 @@ def shampoo() -> Scenario:
             _kf(1.5, pre), _kf(3.0, held), _kf(4.5, held), _kf(7.5, held, 0.08),
             _kf(20.0, held, 0.08))
     return Scenario("shampoo", "shampoo", shampoo.__doc__ or "", X_WP, X_WO, keys, SIDE_CAMERA,
-                    held_from_s=4.5, lift_from_s=4.5, torque_scale=0.4)
+                    held_from_s=4.5, lift_from_s=4.5, torque_scale=0.4, motion_check="shampoo")
 
 
 def brush() -> Scenario:
@@ -248,7 +253,7 @@ def brush() -> Scenario:
             _kf(14.0, held, 0.05), _kf(20.0, held, 0.05))
     return Scenario("brush", "brush", brush.__doc__ or "", X_WP, X_WO, keys, SIDE_CAMERA,
                     held_from_s=2.0, lift_from_s=3.0, torque_scale=0.3,
-                    windows={"turn": (7.0, 14.0)}, motion_window="turn")
+                    windows={"turn": (7.0, 14.0)}, motion_window="turn", motion_check="brush")
 
 
 # A rubber-gripped pen against the fingertip pads (the contacts take the larger of the two
@@ -279,7 +284,7 @@ def pen() -> Scenario:
                     held_from_s=2.0, lift_from_s=3.0, torque_scale=0.3,
                     object_friction=PEN_FRICTION,
                     init_offset_P=(0.004, 0.003, 0.0, 0.0, 0.0, float(np.radians(8.0))),
-                    windows={"turn": (6.0, 18.0)}, motion_window="turn")
+                    windows={"turn": (6.0, 18.0)}, motion_window="turn", motion_check="pen")
 
 
 SCENARIOS = {"ketchup": ketchup, "brush": brush, "water": water, "shampoo": shampoo, "pen": pen}

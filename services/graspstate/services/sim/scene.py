@@ -26,6 +26,7 @@ World frame W: z up, the table top at z = 0.
 from __future__ import annotations
 
 import dataclasses
+import xml.etree.ElementTree as ET
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,12 +36,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from graspstate.common import frames
-from graspstate.common.models.hand import DEFAULT_HAND_URDF, HandModel
+from graspstate.common.log import get_logger
+from graspstate.common.models.hand import DEFAULT_HAND_URDF, HandModel, shipped_hand_urdf
 from graspstate.common.models.objects import ObjectModel, TagDefinition
 from graspstate.services.sim import realism as rl
 from graspstate.services.sim.tags import add_tag
 
 F64 = NDArray[np.float64]
+_LOG = get_logger("sim.scene")
 
 TIMESTEP_S = 0.001
 FINGER_FRICTION = (1.0, 0.01, 0.0001)  # sliding, torsional (m), rolling (m)
@@ -207,6 +210,12 @@ def _add_hand(spec: mujoco.MjSpec, hand: HandModel, torque_scale: float) -> None
             geom.rgba = HAND_RGBA
     for i, name in enumerate(hand.joint_names):
         joint = spec.joint(name)
+        if joint is None:
+            raise ValueError(f"{hand.urdf_path}: MuJoCo's URDF import has no joint {name!r}")
+        if not (np.isfinite(hand.effort_limit[i]) and hand.effort_limit[i] > 0.0):
+            raise ValueError(f"{hand.urdf_path}: joint {name!r} has effort limit "
+                             f"{hand.effort_limit[i]:g}: the simulator's actuator needs a "
+                             "positive <limit effort=...>")
         joint.damping = [JOINT_DAMPING, 0.0, 0.0]  # MuJoCo 4: (linear, 2 higher-order terms)
         joint.armature = JOINT_ARMATURE
         limit = float(hand.effort_limit[i]) * torque_scale
@@ -325,6 +334,59 @@ def _add_environment(spec: mujoco.MjSpec, scene: SceneSpec) -> None:
     world.add_camera(name="head", pos=list(cam.pos_W), quat=_quat(R), fovy=cam.fovy_deg)
 
 
+MUJOCO_MESH_SUFFIXES = (".obj", ".stl", ".msh")  # the mesh files MuJoCo reads
+_COMPILER_DEFAULTS = {"strippath": "false", "fusestatic": "false", "discardvisual": "false",
+                      "balanceinertia": "true", "angle": "radian", "boundmass": "1e-4",
+                      "boundinertia": "1e-9"}
+
+
+def hand_spec(hand: HandModel) -> mujoco.MjSpec:
+    """The MuJoCo spec of ``hand``'s URDF, for any URDF the estimator takes.
+
+    A shipped hand's URDF (:func:`~graspstate.common.models.hand.shipped_hand_urdf`, with its
+    own ``<mujoco>`` compiler element) is read as it is. Any other is rewritten first (in
+    memory): mesh files as absolute paths (``package://`` URIs resolved as
+    :meth:`HandModel.mesh_file` does; ``strippath`` off), and, where the URDF's own
+    ``<mujoco><compiler>`` does not say otherwise, a compiler that keeps every link a body of
+    its own name (``fusestatic`` off: contacts name the URDF's links), keeps the visuals, and
+    bounds the masses and inertias (1e-4 kg, 1e-9 kg m^2) of links with no ``<inertial>``.
+    Visual meshes MuJoCo cannot read (e.g. ``.dae``) are dropped, with a warning; such a
+    collision mesh is an error naming the link (``ValueError``).
+    """
+    if shipped_hand_urdf(hand.urdf_path.name) == hand.urdf_path.resolve():
+        return mujoco.MjSpec.from_file(str(hand.urdf_path))
+    root = ET.parse(hand.urdf_path).getroot()
+    meshes = [(lk, kind, el, m) for lk in root.findall("link")
+              for kind in ("collision", "visual") for el in lk.findall(kind)
+              for m in el.iter("mesh")]
+    for lk, kind, el, m in meshes:
+        link = lk.get("name", "")
+        name = m.get("filename", "")
+        found = hand.mesh_file(name)
+        if (found is None or not found.is_file()
+                or found.suffix.lower() not in MUJOCO_MESH_SUFFIXES):
+            what = "not found" if found is None or not found.is_file() else (
+                f"a {found.suffix} file; MuJoCo reads {', '.join(MUJOCO_MESH_SUFFIXES)}")
+            if kind == "collision":
+                raise ValueError(f"{hand.urdf_path}: link {link!r}: collision mesh {name!r} "
+                                 f"is {what}: convert it for the simulator")
+            _LOG.warning("%s: link %r: visual mesh %r is %s: not shown in the simulation",
+                         hand.urdf_path.name, link, name, what)
+            lk.remove(el)
+            continue
+        m.set("filename", str(found.resolve()))
+    mj = root.find("mujoco")
+    if mj is None:
+        mj = ET.SubElement(root, "mujoco")
+    compiler = mj.find("compiler")
+    if compiler is None:
+        compiler = ET.SubElement(mj, "compiler")
+    for key, value in _COMPILER_DEFAULTS.items():
+        compiler.set(key, compiler.get(key, value))
+    compiler.set("strippath", "false")  # the mesh paths are absolute now
+    return mujoco.MjSpec.from_string(ET.tostring(root, encoding="unicode"))
+
+
 def build_scene(scene: SceneSpec, realism: rl.RealismConfig | None = None,
                 realism_rng: np.random.Generator | None = None,
                 appearance_rng: np.random.Generator | None = None,
@@ -354,8 +416,8 @@ def build_scene(scene: SceneSpec, realism: rl.RealismConfig | None = None,
         X_WO = scene.X_WO.copy()
         X_WO[2, 3] += lift
         scene = dataclasses.replace(scene, X_WO=X_WO)
-    spec = mujoco.MjSpec.from_file(str(scene.hand_urdf))
-    spec.modelname = f"graspstate_{scene.object_name}"
+    spec = hand_spec(hand)
+    spec.modelname = f"graspstate_{Path(scene.object_name).name}"  # a name or a folder
     _add_hand(spec, hand, scene.torque_scale)
     _perturb_links(spec, hand, draw.link_length_error_m)
     root = spec.worldbody.first_body()
