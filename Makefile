@@ -51,6 +51,7 @@ test: setup lint
 models: setup
 	$(PY) -m graspstate.common.models.make_hand
 	$(PY) -m graspstate.common.models.make_objects
+	$(PY) -m graspstate.common.models.make_tripod
 
 schemas: setup
 	$(PY) -m graspstate.common.schemas

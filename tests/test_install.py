@@ -45,6 +45,9 @@ NEEDS_EXTRA = (
     "graspstate.services.sim",
     "graspstate.common.models.make_hand",
     "graspstate.common.models.make_objects",
+    "graspstate.common.models.make_tripod",
+    "graspstate.services.foxglove",
+    "graspstate.cli.export",
 )
 MIN_MODULES = 40
 

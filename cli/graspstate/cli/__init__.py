@@ -24,7 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("demo", "run the main job on a shipped recording and print the error table"),
     "models": ("models", "load the hand and objects in pinocchio/coal and MuJoCo; add-object"),
     "info": ("info", "channels, message counts, rates and time span of an MCAP recording"),
-    "sim": ("sim", "simulate one of the paper's experiments and write an MCAP recording"),
+    "sim": ("sim", "simulate an experiment (the paper's five or a scenario file) into MCAP"),
     "eval": ("eval", "run the estimator offline on recordings and score it against ground truth"),
     "bench": ("bench", "benchmark the fusion step and offline replay"),
     "service": ("service", "run one pipeline process (what launch spawns)"),

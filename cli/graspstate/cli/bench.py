@@ -51,7 +51,7 @@ from graspstate.common.grasp_synthesis import (
     write_synthetic_recording,
 )
 from graspstate.common.messages import Image, JointState, SceneInit
-from graspstate.common.models.hand import DEFAULT_HAND_URDF, HandModel
+from graspstate.common.models.hand import DEFAULT_HAND_URDF, HandModel, resolve_hand_urdf
 from graspstate.common.models.objects import ObjectModel
 from graspstate.common.recording import RecordingError, RecordingReader
 from graspstate.common.resources import recordings_dir
@@ -270,7 +270,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--steps", type=int, default=2000, help="fusion steps to time")
     parser.add_argument("--object", default="shampoo", help="object model (default: shampoo)")
-    parser.add_argument("--hand", type=Path, default=None, help="hand URDF (default: project)")
+    parser.add_argument("--hand", default=None, metavar="URDF|NAME",
+                        help="hand URDF or shipped hand name (default: the project hand)")
     parser.add_argument("--recording", type=Path, default=None,
                         help="recording for the replay speed "
                              "(default: the first in the recordings folder)")
@@ -323,7 +324,8 @@ def run(args: argparse.Namespace) -> int:
         print("graspstate bench: --steps must be >= 10", file=sys.stderr)
         return 2
     try:
-        hand = HandModel.from_urdf(args.hand or DEFAULT_HAND_URDF)
+        hand = HandModel.from_urdf(DEFAULT_HAND_URDF if args.hand is None
+                                   else resolve_hand_urdf(args.hand, files_first=True))
         obj = ObjectModel.load(args.object)
         report = run_bench(hand, obj, args.steps, args.recording, args.apriltag_recording,
                            args.recordings)

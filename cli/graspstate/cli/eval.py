@@ -137,9 +137,14 @@ def _models(args: argparse.Namespace, path: Path) -> tuple[HandModel, ObjectMode
     from graspstate.common.evaluation import load_models
     from graspstate.common.recording import read_scene_init
 
-    hand, obj = load_models(read_scene_init(path))
+    scene = read_scene_init(path)
+    hand, obj = load_models(scene)
     if args.hand is not None:
-        hand = HandModel.from_urdf(resolve_hand_urdf(args.hand))
+        hand = HandModel.from_urdf(resolve_hand_urdf(args.hand, files_first=True))
+        missing = sorted(set(scene.joint_names) - set(hand.joint_names))
+        if missing:  # the estimator would refuse every joint state
+            raise ValueError(f"--hand {args.hand}: the recording's joints {missing} are not "
+                             f"the hand's ({', '.join(hand.joint_names)})")
     if args.object is not None:
         obj = ObjectModel.load(args.object)
     return hand, obj
@@ -274,6 +279,8 @@ def run(args: argparse.Namespace) -> int:
         modes = parse_modes(args.modes)
         base = load_config(args.config).estimator if args.config is not None else None
         config = parse_params(args.param, base)
+        if args.monte_carlo is not None and (args.hand or args.object):
+            raise ValueError("--hand and --object do not go with --monte-carlo yet")
         if args.monte_carlo is not None and args.monte_carlo < 1:
             raise ValueError(f"--monte-carlo {args.monte_carlo}: expected N >= 1")
         if args.jobs is not None and args.jobs < 1:

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from graspstate.common.log import get_logger
-from graspstate.common.models.hand import HandModel
+from graspstate.common.models.hand import HandModel, resolve_hand_urdf
 from graspstate.common.models.objects import ObjectModel
 
 log = get_logger("models")
@@ -42,8 +42,8 @@ def _mujoco() -> ModuleType | None:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--hand", type=Path, default=None,
-                        help="hand URDF (default: the project hand)")
+    parser.add_argument("--hand", default=None, metavar="URDF|NAME",
+                        help="hand URDF or shipped hand name (default: the project hand)")
     parser.add_argument("--object", action="append", default=None, metavar="NAME|DIR",
                         help="summarise this object (a shipped name, an object folder or an "
                              "added object's name; repeatable) instead of the shipped ones")
@@ -88,7 +88,9 @@ def hand_summary(urdf: Path) -> dict[str, Any]:
     geoms: int | None = None
     mujoco = _mujoco()
     if mujoco is not None:
-        model = mujoco.MjSpec.from_file(str(urdf)).compile()
+        from graspstate.services.sim.scene import hand_spec  # any URDF, as the simulator reads it
+
+        model = hand_spec(hand).compile()
         mj_joints = [model.joint(i).name for i in range(model.njnt)
                      if model.jnt_type[i] != mujoco.mjtJoint.mjJNT_FREE]
         if sorted(mj_joints) != sorted(hand.joint_names):
@@ -151,7 +153,8 @@ def run(args: argparse.Namespace) -> int:
     report: dict[str, Any] = {"hand": None, "objects": [], "errors": [],
                               "mujoco": None if mujoco is None else mujoco.__version__}
     try:
-        report["hand"] = hand_summary(args.hand or DEFAULT_HAND_URDF)
+        report["hand"] = hand_summary(DEFAULT_HAND_URDF if args.hand is None
+                                      else resolve_hand_urdf(args.hand, files_first=True))
     except Exception as exc:  # report every model, whatever fails
         report["errors"].append(f"hand: {exc}")
     for name in args.object or OBJECT_NAMES:
