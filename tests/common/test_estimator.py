@@ -107,8 +107,8 @@ def test_rigid_keeps_the_initial_estimate(gripper) -> None:
 
 
 def test_reserved_and_unknown_modes_raise_clear_errors(gripper) -> None:
-    with pytest.raises(ValueError, match="extracted camera features"):
-        _filter(gripper, "joints+torque+features")
+    with pytest.raises(ValueError, match="baseline without a filter"):
+        _filter(gripper, "vision-pnp")
     with pytest.raises(ValueError, match="unknown mode 'torque'"):
         Mode.parse("torque")
 

@@ -49,6 +49,7 @@ from graspstate.common.config_file import ConfigError, load_config
 from graspstate.common.estimation.config import EkfConfig
 from graspstate.common.estimation.estimator import Mode
 from graspstate.common.evaluation import (
+    DEFAULT_FEATURE_LATENCY_MS,
     DEFAULT_MODES,
     DEFAULT_VISION_LATENCY_MS,
     RecordingResult,
@@ -81,10 +82,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "defaults (graspstate config --dump shows the keys)")
     parser.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
                         help="override an EKF parameter (see graspstate.common.estimation.config)")
-    parser.add_argument("--vision-latency-ms", type=float, default=DEFAULT_VISION_LATENCY_MS,
-                        metavar="MS", help="camera modes: feature sets reach the estimator this "
-                        "long after their image's capture and are fused by rollback (default: "
-                        "%(default)s, the measured median of AprilTag detection, rounded up)")
+    parser.add_argument("--vision-latency-ms", type=float, default=None, metavar="MS",
+                        help="camera modes: feature sets reach the estimator this long after "
+                        "their image's capture and are fused by rollback (default: the measured "
+                        f"median, rounded up: {DEFAULT_VISION_LATENCY_MS:g} for AprilTag, "
+                        f"{DEFAULT_FEATURE_LATENCY_MS:g} for extracted features)")
     parser.add_argument("--hand", default=None, metavar="URDF|NAME",
                         help="hand model instead of the one the recording names")
     parser.add_argument("--object", default=None, metavar="NAME|DIR",
@@ -110,10 +112,6 @@ def parse_modes(text: str) -> tuple[Mode, ...]:
     modes = tuple(Mode.parse(t) for t in text.split(",") if t.strip())
     if not modes:
         raise ValueError("--modes is empty")
-    missing = [m.value for m in modes if not m.implemented]
-    if missing:
-        raise ValueError(f"modes {missing} need extracted camera features, not made by this "
-                         "build yet")
     return modes
 
 

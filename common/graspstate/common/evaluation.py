@@ -58,6 +58,8 @@ DEFAULT_MODES: tuple[Mode, ...] = (Mode.RIGID, Mode.JOINTS, Mode.JOINTS_TORQUE)
 # median AprilTag detection time of a shipped image on the 2-core machine of the project
 # (`graspstate bench`: 25-30 ms), rounded up for the image transfer.
 DEFAULT_VISION_LATENCY_MS = 40.0
+# The same for extracted features: rendering the view and matching it (`graspstate bench`).
+DEFAULT_FEATURE_LATENCY_MS = 150.0
 
 
 def estimate_key(mode: Mode, namespace: str = "graspstate") -> str:
@@ -288,15 +290,28 @@ class _FeatureFeed:
         return self._sets[start:self._next]
 
 
-def _feature_feed(path: Path, obj: ObjectModel, modes: Sequence[Mode], latency_ms: float,
-                  end_ns: int | None) -> _FeatureFeed:
-    if not any(m.uses_vision for m in modes):
-        return _FeatureFeed([])
-    from graspstate.common.vision.recorded_features import cached_tag_feature_sets
-
-    if latency_ms < 0:
+def _feeds(path: Path, hand: HandModel, obj: ObjectModel, modes: Sequence[Mode],
+           latency_ms: float | None, end_ns: int | None) -> tuple[_FeatureFeed, _FeatureFeed, Any]:
+    """AprilTag sets, images for extracted features (with their source, or None), by arrival."""
+    sources = {s for m in modes for s in m.feature_sources}
+    if latency_ms is not None and latency_ms < 0:
         raise ValueError(f"vision latency {latency_ms} ms: expected >= 0")
-    return _FeatureFeed(cached_tag_feature_sets(path, obj, round(latency_ms * 1e6), end_ns).sets)
+    tags, images, extractor = _FeatureFeed([]), _FeatureFeed([]), None
+    if "apriltag" in sources:
+        from graspstate.common.vision.recorded_features import cached_tag_feature_sets
+
+        ms = DEFAULT_VISION_LATENCY_MS if latency_ms is None else latency_ms
+        tags = _FeatureFeed(cached_tag_feature_sets(path, obj, round(ms * 1e6), end_ns).sets)
+    if "extracted" in sources:
+        from graspstate.common.vision.recorded_features import (
+            ContourFeatureSource,
+            recorded_images,
+        )
+
+        ms = DEFAULT_FEATURE_LATENCY_MS if latency_ms is None else latency_ms
+        images = _FeatureFeed(recorded_images(path, round(ms * 1e6), end_ns))
+        extractor = ContourFeatureSource(hand, obj)
+    return tags, images, extractor
 
 
 def evaluate_recording(path: Path | str, modes: Sequence[Mode] = DEFAULT_MODES,
@@ -305,7 +320,7 @@ def evaluate_recording(path: Path | str, modes: Sequence[Mode] = DEFAULT_MODES,
                        truth_sink: Callable[[str, GroundTruth], None] | None = None,
                        models: tuple[HandModel, ObjectModel] | None = None,
                        X_PO_init: F64 | None = None,
-                       vision_latency_ms: float = DEFAULT_VISION_LATENCY_MS) -> RecordingResult:
+                       vision_latency_ms: float | None = None) -> RecordingResult:
     """Run every mode over ``path`` and score it: up to ``end_ns``, or over the first
     ``duration_s`` seconds of joint states, if given. ``X_PO_init`` (4, 4) replaces the
     recording's initial estimate (its standard deviations stay), e.g. for a Monte Carlo draw.
@@ -313,7 +328,9 @@ def evaluate_recording(path: Path | str, modes: Sequence[Mode] = DEFAULT_MODES,
     ``sink(mode, estimate)`` receives every estimate, ``truth_sink(key, gt)`` every ground truth,
     in time order (for ``--record``). ``models`` = (hand, obj) skips loading them. Camera modes
     get the feature sets of the recording's images, each handed over ``vision_latency_ms`` after
-    its capture (:mod:`graspstate.common.vision.recorded_features`). Raises
+    its capture (default: :data:`DEFAULT_VISION_LATENCY_MS` for AprilTag sets,
+    :data:`DEFAULT_FEATURE_LATENCY_MS` for extracted ones;
+    :mod:`graspstate.common.vision.recorded_features`). Raises
     :class:`~graspstate.common.recording.RecordingError` for unreadable or incomplete recordings.
     """
     path = Path(path)
@@ -340,7 +357,7 @@ def evaluate_recording(path: Path | str, modes: Sequence[Mode] = DEFAULT_MODES,
     wall = dict.fromkeys(modes, 0.0)
     truth = Track()
     first_js = last_js = None
-    feed = _feature_feed(path, obj, modes, vision_latency_ms, end_ns)
+    tag_feed, image_feed, extractor = _feeds(path, hand, obj, modes, vision_latency_ms, end_ns)
     for rec in reader.messages(keys=[js_key, gt_key], end_ns=end_ns):
         msg = rec.message
         if isinstance(msg, GroundTruth):
@@ -354,7 +371,8 @@ def evaluate_recording(path: Path | str, modes: Sequence[Mode] = DEFAULT_MODES,
         last_js = msg.stamp_ns
         # sets that have arrived by this joint state: fused after it (a set stamped at this
         # very stamp then goes after it, where a rollback would place it too)
-        arrived = feed.until(msg.stamp_ns)
+        arrived = tag_feed.until(msg.stamp_ns)
+        images = image_feed.until(msg.stamp_ns)
         for m, f in filters.items():
             t0 = time.perf_counter()
             if sink is None:  # the scores read the state: no GraspEstimate messages to build
@@ -363,10 +381,15 @@ def evaluate_recording(path: Path | str, modes: Sequence[Mode] = DEFAULT_MODES,
             else:
                 est = f.step(msg)
                 accepted = est is not None
-            if m.uses_vision:
-                for fs in arrived:
-                    f.fuse_features(fs.camera, fs.features)
+            for fs in arrived if "apriltag" in m.feature_sources else ():
+                f.fuse_features(fs.camera, fs.features)
             wall[m] += time.perf_counter() - t0
+            for item in images if "extracted" in m.feature_sources else ():
+                made = extractor.features(f, item)  # the vision stage: not the estimator's time
+                t1 = time.perf_counter()
+                if made is not None:
+                    f.fuse_features(item.camera, made)
+                wall[m] += time.perf_counter() - t1
             if not accepted:
                 continue
             state = f.state
@@ -374,6 +397,8 @@ def evaluate_recording(path: Path | str, modes: Sequence[Mode] = DEFAULT_MODES,
             tracks[m].append(msg.stamp_ns, state.X_PO, state.P[:6, :6].copy())  # read-only
             if sink is not None and est is not None:
                 sink(m, est)
+    if extractor is not None:
+        extractor.close()
     if first_js is None or last_js is None:
         raise RecordingError(f"{path}: no joint states on `{js_key}`")
     results = tuple(score(m.value, tracks[m], truth, filters[m].stats.accepted, wall[m],

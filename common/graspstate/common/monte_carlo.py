@@ -46,7 +46,6 @@ from graspstate.common import frames as fr
 from graspstate.common.estimation.config import EkfConfig
 from graspstate.common.estimation.estimator import Mode
 from graspstate.common.evaluation import (
-    DEFAULT_VISION_LATENCY_MS,
     ErrorSeries,
     ModeResult,
     RecordingResult,
@@ -221,7 +220,8 @@ class MonteCarloResult:
 
 
 def _one_run(path: Path, modes: tuple[Mode, ...], config: EkfConfig | None,
-             duration_s: float | None, X_PO_init: F64, vision_latency_ms: float) -> RecordingResult:
+             duration_s: float | None, X_PO_init: F64,
+             vision_latency_ms: float | None) -> RecordingResult:
     return evaluate_recording(path, modes, config, duration_s=duration_s, X_PO_init=X_PO_init,
                               vision_latency_ms=vision_latency_ms)
 
@@ -229,7 +229,7 @@ def _one_run(path: Path, modes: tuple[Mode, ...], config: EkfConfig | None,
 def monte_carlo(paths: Sequence[Path], modes: tuple[Mode, ...], n: int, *, seed: int = 0,
                 config: EkfConfig | None = None, duration_s: float | None = None,
                 jobs: int | None = None, progress: bool = True,
-                vision_latency_ms: float = DEFAULT_VISION_LATENCY_MS) -> list[MonteCarloResult]:
+                vision_latency_ms: float | None = None) -> list[MonteCarloResult]:
     """``n`` draws per recording through every mode, on ``jobs`` processes (default: one per
     core); one :class:`MonteCarloResult` per recording, in the order given. ``progress``: show
     the runs done on stderr (:mod:`graspstate.common.progress`)."""

@@ -115,12 +115,6 @@ class Mode(enum.Enum):
             raise ValueError(f"unknown mode {text!r}; known: {[m.value for m in cls]}") from None
 
     @property
-    def implemented(self) -> bool:
-        """False for the camera modes, which need the vision pipeline of a later issue."""
-        return self in (Mode.RIGID, Mode.JOINTS, Mode.JOINTS_TORQUE, Mode.JOINTS_TORQUE_APRILTAG,
-                        Mode.VISION_PNP)
-
-    @property
     def uses_vision(self) -> bool:
         """Whether feature sets are fused (and which sources)."""
         return bool(self.feature_sources)
@@ -247,10 +241,6 @@ class GraspEKF:
         if self.mode is Mode.VISION_PNP:
             raise ValueError("vision-pnp is a baseline without a filter: "
                              "graspstate.common.vision.pnp.PnpBaseline")
-        if not self.mode.implemented:
-            raise ValueError(f"mode {self.mode.value!r} needs extracted camera features, which "
-                             "this build does not make yet; available: "
-                             f"{', '.join(m.value for m in Mode if m.implemented)}")
         self.hand, self.obj, self.scene = hand, obj, scene_init
         self.config = config or EkfConfig()
         self.contact_messages = contact_messages  # False: estimates without contacts (faster)
@@ -292,6 +282,20 @@ class GraspEKF:
         ``stamp_ns`` is older than the history."""
         i = self._index_at(stamp_ns)
         return None if i is None else self._history[i].state
+
+    def view_at(self, stamp_ns: int) -> tuple[F64, F64] | None:
+        """What a vision stage renders for an image captured at ``stamp_ns``: the estimated
+        ``X_PO`` (4, 4) and the bias-corrected joints (nq,) rad of the last joint state at or
+        before it; None when that is older than the history."""
+        i = self._index_at(stamp_ns)
+        if i is None:
+            return None
+        state = self._history[i].state
+        for k in range(i, -1, -1):
+            inputs = self._history[k].inputs
+            if isinstance(inputs, StepInputs):
+                return state.X_PO, inputs.q_meas_rad - state.bias_rad
+        return None
 
     def _index_at(self, stamp_ns: int) -> int | None:
         """Index of the last history entry placed at or before ``stamp_ns`` (None: older)."""

@@ -1,0 +1,237 @@
+"""Extracted features (Pfanne et al., Sec. III-C): the real image matched against the virtual view.
+
+Five steps, per image:
+
+1. the virtual view of the estimate (:mod:`graspstate.common.vision.render`);
+2. Canny edges of the real and of the virtual image (the real image's thresholds from its own
+   gradient statistics, since its exposure varies);
+3. Harris corners of both edge images; a virtual corner counts only on the object (object
+   pixels within ``corner_object_px``, no hand pixel within ``corner_hand_px``: a hand/object
+   boundary is not a point of the object);
+4. the contour piece around each virtual corner (its edge pixels within ``piece_radius_px``, with
+   their orientation, mod pi since the contrast may flip) is found in the real edge image by a
+   generalized Hough transform (translation only, Ballard's R-table with orientation bins):
+   every pair of a piece pixel and a real edge pixel of the same orientation votes for their
+   offset, within ``search_radius_px``. A match is kept when its peak holds ``min_vote_share``
+   of the piece's pixels, stands ``min_peak_ratio`` above the best offset more than 2 px away
+   (a straight edge matches all along itself: no corner there) and lands within
+   ``corner_tolerance_px`` of a real Harris corner;
+5. RANSAC over the matches (a 2-D similarity from virtual to real pixels, ``ransac_px``): what
+   a small pose error does to a small object's image; the outliers are wrong matches.
+
+Each inlier gives a feature: the matched real pixel and the object point under the virtual
+corner (from the depth map: ``x_C = z K^-1 (u, v, 1)``, then ``x_O = X_PO^-1 X_PC x_C`` at the
+estimate the view was rendered at). See-through parts are not rendered, so a transparent body
+(the water bottle) yields no corner of its own; fewer than ``min_matches`` inliers: no features.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from graspstate.common import frames as fr
+from graspstate.common.vision.camera import PinholeCamera
+from graspstate.common.vision.render import RenderedView
+
+F64 = NDArray[np.float64]
+U8 = NDArray[np.uint8]
+
+
+@dataclass(frozen=True, slots=True)
+class ContourFeatureConfig:
+    """Parameters of the five steps (module docstring); pixels are of the full image."""
+
+    blur_sigma_px: float = 1.2
+    canny_virtual: tuple[float, float] = (30.0, 90.0)
+    max_corners: int = 60
+    harris_quality: float = 0.02
+    min_corner_distance_px: float = 8.0
+    corner_object_px: int = 2
+    corner_hand_px: int = 5
+    piece_radius_px: int = 9
+    search_radius_px: int = 20
+    orientation_bins: int = 16
+    chamfer_cap_px: float = 4.0
+    max_chamfer_px: float = 1.0  # the piece's mean distance to real edges at its match
+    min_chamfer_margin_px: float = 0.5  # and how much worse the best offset 3 px away is
+    corner_tolerance_px: float | None = None  # a real Harris corner this near the match
+    ransac_px: float = 2.5
+    min_matches: int = 5
+    sigma_px: float = 2.0  # the pixel std the features are published with (matching noise)
+
+
+@dataclass(slots=True)
+class ExtractedFeatures:
+    """Features of one image: real pixels (n, 2), object points (n, 3) m in O, the virtual
+    pixels they were matched from (n, 2), and counts per step."""
+
+    pixels_px: F64
+    points_O: F64
+    virtual_px: F64
+    counts: dict[str, int] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.pixels_px)
+
+
+def _edges_and_orientation(gray: U8, sigma: float, thresholds: tuple[float, float] | None,
+                           ) -> tuple[U8, F64]:
+    import cv2
+
+    blurred = cv2.GaussianBlur(gray, (0, 0), sigma) if sigma > 0 else gray
+    gx = cv2.Sobel(blurred, cv2.CV_64F, 1, 0, ksize=3)
+    gy = cv2.Sobel(blurred, cv2.CV_64F, 0, 1, ksize=3)
+    if thresholds is None:  # from the image's own gradients: robust to its exposure
+        mag = np.hypot(gx, gy)
+        hi = float(np.percentile(mag, 92))
+        thresholds = (0.4 * hi, hi)
+    edges = cv2.Canny(blurred, thresholds[0], thresholds[1], L2gradient=True)
+    return np.asarray(edges, dtype=np.uint8), np.mod(np.arctan2(gy, gx), np.pi)
+
+
+def _corners(edges: U8, config: ContourFeatureConfig, mask: U8 | None = None) -> F64:
+    import cv2
+
+    found = cv2.goodFeaturesToTrack(edges, config.max_corners, config.harris_quality,
+                                    config.min_corner_distance_px, mask=mask, blockSize=5,
+                                    useHarrisDetector=True, k=0.04)
+    return np.zeros((0, 2)) if found is None else found.reshape(-1, 2).astype(float)
+
+
+def _disk_any(mask: NDArray[np.bool_], radius: int) -> NDArray[np.bool_]:
+    import cv2
+
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+    return cv2.dilate(mask.astype(np.uint8), kernel).astype(bool)
+
+
+def _bins(theta: F64, n: int) -> NDArray[np.int64]:
+    return np.floor(theta / np.pi * n).astype(np.int64) % n
+
+
+def orientation_distance_maps(edges: U8, theta: F64, n_bins: int, cap_px: float,
+                              ) -> NDArray[np.float32]:
+    """(n_bins, H, W): the distance (px, capped at ``cap_px``) from each pixel to the nearest
+    edge pixel of orientation bin ``b`` or a bin either side of it."""
+    import cv2
+
+    ys, xs = np.nonzero(edges)
+    b = _bins(theta[ys, xs], n_bins)
+    out = np.empty((n_bins, *edges.shape), dtype=np.float32)
+    for k in range(n_bins):
+        free = np.full(edges.shape, 255, dtype=np.uint8)
+        near = (b == k) | (b == (k + 1) % n_bins) | (b == (k - 1) % n_bins)
+        free[ys[near], xs[near]] = 0
+        out[k] = np.minimum(cv2.distanceTransform(free, cv2.DIST_L2, 3), cap_px)
+    return out
+
+
+def match_offset(piece: NDArray[np.int64], piece_bins: NDArray[np.int64],
+                 dist: NDArray[np.float32], radius: int) -> tuple[F64, float, float]:
+    """Where a contour piece sits in the real image: the offset (2,) px within ``radius`` that
+    minimises the mean distance of its pixels (k, 2) (x, y) to real edges of their own
+    orientation (an oriented chamfer score: a soft form of the translation-only Hough vote,
+    each piece pixel voting once per offset); its score (px) and the best score more than
+    3 px from it (a straight piece scores alike all along itself)."""
+    size = 2 * radius + 1
+    acc = np.zeros((size, size))
+    for (x, y), b in zip(piece, piece_bins, strict=True):
+        acc += dist[b, y - radius: y + radius + 1, x - radius: x + radius + 1]
+    acc /= len(piece)
+    best = np.unravel_index(int(np.argmin(acc)), acc.shape)
+    yy, xx = np.mgrid[0:size, 0:size]
+    far = (yy - best[0]) ** 2 + (xx - best[1]) ** 2 > 9
+    second = float(acc[far].min()) if far.any() else np.inf
+    # sub-pixel: the vertex of a parabola through the minimum and its neighbours, per axis
+    sub = []
+    for axis, i in ((1, best[1]), (0, best[0])):
+        if 0 < i < size - 1:
+            idx = list(best)
+            lo, hi = idx.copy(), idx.copy()
+            lo[axis], hi[axis] = i - 1, i + 1
+            a, b, c = acc[tuple(lo)], acc[best], acc[tuple(hi)]
+            den = a - 2.0 * b + c
+            sub.append(float(np.clip(0.5 * (a - c) / den, -0.5, 0.5)) if den > 1e-9 else 0.0)
+        else:
+            sub.append(0.0)
+    offset = np.array([best[1] - radius + sub[0], best[0] - radius + sub[1]])
+    return offset, float(acc[best]), second
+
+
+def extract_features(real_gray: U8, view: RenderedView, camera: PinholeCamera, X_PO: F64,
+                     config: ContourFeatureConfig | None = None) -> ExtractedFeatures:
+    """Match ``real_gray`` (H, W) against ``view`` rendered at ``X_PO`` (module docstring)."""
+    import cv2
+
+    cfg = config or ContourFeatureConfig()
+    counts = {"virtual_corners": 0, "on_object": 0, "matched": 0, "inliers": 0}
+    empty = ExtractedFeatures(np.zeros((0, 2)), np.zeros((0, 3)), np.zeros((0, 2)), counts)
+    if not view.object_mask.any():
+        return empty
+    e_virt, th_virt = _edges_and_orientation(view.gray, 0.0, cfg.canny_virtual)
+    e_real, th_real = _edges_and_orientation(real_gray, cfg.blur_sigma_px, None)
+    near_object = _disk_any(view.object_mask, cfg.corner_object_px)
+    near_hand = _disk_any(view.hand_mask, cfg.corner_hand_px)
+    allowed = (near_object & ~near_hand).astype(np.uint8) * 255
+    corners_v = _corners(e_virt, cfg, allowed)
+    counts["virtual_corners"] = len(corners_v)
+    corners_r = _corners(e_real, cfg)
+    h, w = real_gray.shape
+    r, s = cfg.piece_radius_px, cfg.search_radius_px
+    ys_v, xs_v = np.nonzero(e_virt)
+    pts_v = np.column_stack([xs_v, ys_v]).astype(np.int64)
+    bins_v = _bins(th_virt[ys_v, xs_v], cfg.orientation_bins)
+    dist = orientation_distance_maps(e_real, th_real, cfg.orientation_bins, cfg.chamfer_cap_px)
+    src, dst = [], []
+    for c in corners_v:
+        if not (r + s <= c[0] < w - r - s and r + s <= c[1] < h - r - s):
+            continue
+        counts["on_object"] += 1
+        in_piece = np.abs(pts_v - c).max(axis=1) <= r
+        if in_piece.sum() < 6:
+            continue
+        offset, score, second = match_offset(pts_v[in_piece], bins_v[in_piece], dist, s)
+        if score > cfg.max_chamfer_px or second - score < cfg.min_chamfer_margin_px:
+            continue
+        target = c + offset
+        if cfg.corner_tolerance_px is not None and (not len(corners_r) or np.min(
+                np.linalg.norm(corners_r - target, axis=1)) > cfg.corner_tolerance_px):
+            continue
+        src.append(c)
+        dst.append(target)
+    counts["matched"] = len(src)
+    if len(src) < cfg.min_matches:
+        return empty
+    src_a, dst_a = np.array(src, dtype=np.float64), np.array(dst, dtype=np.float64)
+    _, inl = cv2.estimateAffinePartial2D(src_a, dst_a, method=cv2.RANSAC,
+                                         ransacReprojThreshold=cfg.ransac_px, maxIters=500,
+                                         confidence=0.995, refineIters=0)
+    keep = np.zeros(len(src_a), dtype=bool) if inl is None else inl.ravel().astype(bool)
+    counts["inliers"] = int(keep.sum())
+    if keep.sum() < cfg.min_matches:
+        return empty
+    src_a, dst_a = src_a[keep], dst_a[keep]
+    # object points under the virtual corners: the nearest object depth around each corner
+    points_O, ok = [], []
+    Kinv = np.linalg.inv(camera.K)
+    X_OC = fr.inverse(X_PO) @ camera.X_PC
+    for u, v in src_a:
+        iu, iv = round(u), round(v)
+        win = view.depth_m[max(iv - 2, 0): iv + 3, max(iu - 2, 0): iu + 3]
+        obj = view.object_mask[max(iv - 2, 0): iv + 3, max(iu - 2, 0): iu + 3]
+        z = win[obj]
+        if not len(z) or not np.isfinite(z.min()):
+            ok.append(False)
+            points_O.append(np.zeros(3))
+            continue
+        x_C = float(z.min()) * (Kinv @ np.array([u, v, 1.0]))
+        points_O.append(X_OC[:3, :3] @ x_C + X_OC[:3, 3])
+        ok.append(True)
+    sel = np.array(ok, dtype=bool)
+    counts["inliers"] = int(sel.sum())
+    if sel.sum() < cfg.min_matches:
+        return empty
+    return ExtractedFeatures(dst_a[sel], np.array(points_O)[sel], src_a[sel], counts)
