@@ -12,6 +12,8 @@ Times, in one run (compare the ratios; the machine is shared):
   default the first in the recordings folder, else a synthetic one);
 - the AprilTag detector per camera image (``--apriltag-recording``, default ``ketchup.mcap`` in
   the recordings folder; skipped without OpenCV, the vision extra);
+- on the same recording, extracted features per image (``--apriltag-recording``'s images):
+  rendering the virtual view and matching it, at the true pose moved by 5 mm / 3 deg;
 - on the same recording, fusing a feature set that arrives ``LATE_MS`` (300 ms) after its
   capture: ``GraspEKF.fuse_features`` in ``joints+torque+apriltag``, the rollback and the re-run
   of every later joint state included (median, p99, and the events re-run per set).
@@ -192,6 +194,58 @@ def bench_contacts(hand: HandModel, obj: ObjectModel, n: int = 2000, *,
 LATE_MS = 300.0
 
 
+def time_feature_extraction(path: Path, max_images: int = 25) -> dict[str, Any]:
+    """Median and p99 (ms) per image of rendering the virtual view and of extracting features
+    against it (``path``'s first ``max_images`` images, the view at the truth moved by 5 mm and
+    3 deg), with the mean number of features."""
+    from graspstate.common import frames as fr
+    from graspstate.common.evaluation import load_models
+    from graspstate.common.messages import GroundTruth
+    from graspstate.common.recording import read_scene_init
+    from graspstate.common.vision.contour_features import extract_features
+    from graspstate.common.vision.recorded_features import recorded_images
+    from graspstate.common.vision.render import SceneRenderer
+
+    scene = read_scene_init(path)
+    hand, obj = load_models(scene)
+    images = recorded_images(path, 0)[:max_images]
+    if not images:
+        raise ValueError(f"{path}: no camera images")
+    truth: dict[int, NDArray[np.float64]] = {}
+    joints: dict[int, NDArray[np.float64]] = {}
+    with RecordingReader(path) as reader:
+        keys = [c.key for c in reader.channels()
+                if c.key.endswith(("ground_truth", "hand/joint_state"))]
+        for rec in reader.messages(keys=keys, end_ns=images[-1].stamp_ns):
+            if isinstance(rec.message, GroundTruth):
+                truth[rec.message.stamp_ns] = rec.message.X_PO.matrix()
+            elif isinstance(rec.message, JointState):
+                joints[rec.message.stamp_ns] = np.asarray(rec.message.q_rad)
+    offset = np.concatenate([np.full(3, 0.005 / np.sqrt(3)), np.full(3, np.radians(3) / 3**0.5)])
+    render_s, extract_s, counts = [], [], []
+    with SceneRenderer(hand, obj, images[0].camera.width, images[0].camera.height) as r:
+        for item in images:
+            X = fr.retract(truth[max(t for t in truth if t <= item.stamp_ns)], offset)
+            q = joints[max(t for t in joints if t <= item.stamp_ns)]
+            t0 = time.perf_counter()
+            view = r.render(item.camera, X, q)
+            t1 = time.perf_counter()
+            found = extract_features(item.gray, view, item.camera, X)
+            render_s.append(t1 - t0)
+            extract_s.append(time.perf_counter() - t1)
+            counts.append(len(found))
+    rs, es = latency_stats(render_s), latency_stats(extract_s)
+    total = latency_stats([a + b for a, b in zip(render_s, extract_s, strict=True)])
+    return {"recording": str(path), "images": len(images),
+            "features_mean": round(float(np.mean(counts)), 1),
+            "render_median_ms": round(rs["median_us"] / 1e3, 1),
+            "render_p99_ms": round(rs["p99_us"] / 1e3, 1),
+            "extract_median_ms": round(es["median_us"] / 1e3, 1),
+            "extract_p99_ms": round(es["p99_us"] / 1e3, 1),
+            "median_ms": round(total["median_us"] / 1e3, 1),
+            "p99_ms": round(total["p99_us"] / 1e3, 1)}
+
+
 def time_late_feature_fusion(path: Path, latency_ms: float = LATE_MS,
                              seconds: float = 10.0) -> dict[str, Any]:
     """Median and p99 (ms) of fusing one AprilTag feature set ``latency_ms`` late (rollback and
@@ -262,6 +316,8 @@ def run_bench(hand: HandModel, obj: ObjectModel, steps: int, recording: Path | N
     if tag_recording.exists() and importlib.util.find_spec("cv2") is not None:
         out["apriltag"] = time_apriltag_detection(tag_recording)
         out["late_features"] = time_late_feature_fusion(tag_recording)
+        if importlib.util.find_spec("mujoco") is not None:
+            out["extracted_features"] = time_feature_extraction(tag_recording)
     out["targets"] = {"step_p99_us": 1000.0, "replay_x_real_time": 20.0, "apriltag_ms": 15.0}
     return out
 
@@ -307,6 +363,12 @@ def format_report(r: dict[str, Any]) -> str:
         lines.append(f"AprilTag detection ({at['width']}x{at['height']}, {at['images']} images "
                      f"of {Path(at['recording']).name}, {at['tags_mean']} tags): median "
                      f"{at['median_ms']:.2f} ms, p99 {at['p99_ms']:.2f} ms")
+    ef = r.get("extracted_features")
+    if ef is not None:
+        lines.append(f"extracted features ({ef['images']} images, {ef['features_mean']} "
+                     f"features each): render median {ef['render_median_ms']:.1f} ms, extract "
+                     f"median {ef['extract_median_ms']:.1f} ms; per image median "
+                     f"{ef['median_ms']:.1f} ms, p99 {ef['p99_ms']:.1f} ms")
     lf = r.get("late_features")
     if lf is not None:
         lines.append(f"late feature set ({lf['latency_ms']:.0f} ms, {lf['sets']} sets, "
