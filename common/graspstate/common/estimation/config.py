@@ -195,8 +195,10 @@ class EkfConfig:
     # std of a feature's pixel (px). Not the detector's sub-pixel noise: the camera's X_PC is
     # calibrated to a few mm / a few tenths of a degree, which puts AprilTag corners 3.6-6.2 px
     # (median) off their projection at the true pose on the shipped recordings, the same in
-    # every image; 6 px covers the median of that.
-    sigma_pixel_px: float = 6.0
+    # every image. Chosen on the tuning set (14 valid runs, joints+torque+apriltag, each run's
+    # own start): 2 / 4 / 6 / 10 px gave median terminal errors 4.0 / 3.5 / 3.5 / 3.6 mm and
+    # 2.0 / 2.2 / 2.4 / 2.9 deg, mean NEES 2.7 / 2.5 / 2.4 / 2.9.
+    sigma_pixel_px: float = 4.0
     pixel_gate_nis: float = 13.8  # chi-square(2) at 0.999: a feature's 2x2 innovation gate
     min_features_per_image: int = 4  # fewer after the gate: the image is skipped
     # Features older than the history (history_s) are dropped; newer than the newest joint
