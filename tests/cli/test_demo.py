@@ -26,8 +26,9 @@ def test_demo_json_and_report(tmp_path: Path) -> None:
     for r in modes.values():
         assert r["steps"] > 1000 and r["terminal_pos_err_mm"] >= 0.0
     assert Path(report["report"]).read_text().count("## pen") == 1
-    png = tmp_path / "pen_errors.png"
-    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for name in ("pen_errors.png", "pen_frame.png"):  # the error plot, the camera frame
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert f"]({name})" in Path(report["report"]).read_text()
 
 
 def test_demo_bad_recording_exits_2(tmp_path: Path) -> None:

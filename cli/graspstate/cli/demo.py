@@ -41,6 +41,25 @@ def _shipped(folder: Path) -> list[Path]:
     return [p for p in (folder / f"{n}.mcap" for n in SHIPPED) if p.exists()]
 
 
+def _camera_frame(path: Path, out: Path) -> Path | None:
+    """The recording's camera frame at 10 s with the detected tag corners and the projected
+    outlines of each mode's estimate and of the truth (``OUT/<stem>_frame.png``), or None
+    (logged) without the foxglove and vision extras or without an image by then."""
+    if importlib.util.find_spec("foxglove") is None or importlib.util.find_spec("cv2") is None:
+        log.warning("no camera frame in the report: needs the foxglove and vision extras")
+        return None
+    from graspstate.services.foxglove.snapshot import snapshot
+
+    try:
+        png, _ = snapshot(path)
+    except ValueError as exc:
+        log.warning("no camera frame for %s: %s", path.name, exc)
+        return None
+    frame = out / f"{path.stem}_frame.png"
+    frame.write_bytes(png)
+    return frame
+
+
 def run(args: argparse.Namespace) -> int:
     from graspstate.cli.eval import format_table
 
@@ -73,6 +92,10 @@ def run(args: argparse.Namespace) -> int:
             plot = save_run_plot(result, args.out,
                                  title=f"{result.scenario}: estimate vs ground truth")
             lines += [f"![errors]({plot.name})", ""]
+        frame = _camera_frame(path, args.out)
+        if frame is not None:
+            lines += [f"![camera frame with the tag corners and the outlines of the estimates "
+                      f"and of the truth]({frame.name})", ""]
     report = args.out / "report.md"
     report.write_text("\n".join(lines))
     if args.json:
