@@ -46,6 +46,7 @@ NEEDS_EXTRA = (
     "graspstate.common.models.make_hand",
     "graspstate.common.models.make_objects",
     "graspstate.common.models.make_tripod",
+    "graspstate.common.models.object_import",
     "graspstate.services.foxglove",
     "graspstate.cli.export",
 )

@@ -16,8 +16,8 @@ from types import ModuleType
 from graspstate.common.log import setup_logging
 
 # third-party top-level module -> the extra that installs it (pyproject.toml)
-EXTRA_OF = {"mujoco": "sim", "cv2": "vision", "matplotlib": "plots", "coacd": "dev",
-            "trimesh": "dev", "manifold3d": "dev", "foxglove": "foxglove"}
+EXTRA_OF = {"mujoco": "sim", "cv2": "vision", "matplotlib": "plots", "coacd": "models",
+            "trimesh": "models", "manifold3d": "models", "foxglove": "foxglove"}
 
 # command -> (module under graspstate.cli, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {

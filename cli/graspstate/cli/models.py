@@ -191,14 +191,14 @@ def _print_table(report: dict[str, Any]) -> None:
 
 def run_add_object(args: argparse.Namespace) -> int:
     """``graspstate models add-object``: 0 on success, 2 (one ``error:`` line) when an input is
-    unusable or a package of the ``dev`` extra is missing."""
+    unusable or a package of the ``models`` extra is missing."""
     from graspstate.common.progress import Progress
 
     try:
         from graspstate.common.models import object_import as oi
-    except ModuleNotFoundError as exc:  # coacd, manifold3d or trimesh: the dev extra
+    except ModuleNotFoundError as exc:  # coacd, manifold3d or trimesh: the models extra
         print(f"error: graspstate models add-object needs `{exc.name}`, which is not installed "
-              "(pip install 'graspstate[dev]')", file=sys.stderr)
+              "(pip install 'graspstate[models]')", file=sys.stderr)
         return 2
     try:
         coacd = oi.parse_coacd_options(args.coacd)
@@ -213,7 +213,7 @@ def run_add_object(args: argparse.Namespace) -> int:
         return 2
     except ModuleNotFoundError as exc:  # trimesh for .stl/.ply
         print(f"error: reading {args.mesh.suffix} meshes needs `{exc.name}`, which is not "
-              "installed (pip install 'graspstate[dev]')", file=sys.stderr)
+              "installed (pip install 'graspstate[models]')", file=sys.stderr)
         return 2
     summary = {
         "name": added.name, "directory": str(added.directory), "pieces": added.pieces,

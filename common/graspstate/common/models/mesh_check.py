@@ -115,7 +115,7 @@ def read_mesh(path: Path | str) -> MeshFile:
         except ObjectModelError as e:
             raise ObjectImportError(str(e)) from e
     else:
-        import trimesh  # dev extra; only for these formats
+        import trimesh  # models extra; only for these formats
 
         try:
             mesh = trimesh.load_mesh(str(path), process=False)
