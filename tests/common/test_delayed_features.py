@@ -118,13 +118,6 @@ V_Y = 0.02  # m/s: both fingers carry the box along +y
 LATENCY_MS = 300.0
 
 
-def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
-    z = (target - eye) / np.linalg.norm(target - eye)
-    x = np.cross(z, [0.0, 0.0, -1.0])
-    x /= np.linalg.norm(x)
-    return fr.pose(np.column_stack([x, np.cross(z, x), z]), eye)
-
-
 def _carried_box(tmp_path: Path, latency_ms: float, as_current: bool) -> float:
     """|y error| (m) at the end of 1.5 s of the parallel gripper carrying a box along +y at
     V_Y, with exact box-corner features at 10 Hz handed over ``latency_ms`` late."""
@@ -132,7 +125,7 @@ def _carried_box(tmp_path: Path, latency_ms: float, as_current: bool) -> float:
     from graspstate.common.messages import FeatureSet
     from graspstate.common.models.hand import HandModel
     from graspstate.common.models.objects import ObjectModel
-    from graspstate.common.vision.camera import PinholeCamera
+    from graspstate.common.vision.camera import PinholeCamera, look_at
     from tests.common.grasp_scenes import BOX_HALF_M, write_box_object, write_parallel_gripper
 
     tmp_path.mkdir(parents=True, exist_ok=True)
@@ -142,7 +135,7 @@ def _carried_box(tmp_path: Path, latency_ms: float, as_current: bool) -> float:
     f = GraspEKF(HandModel.from_urdf(urdf), ObjectModel.load(box_dir), scene,
                  Mode.JOINTS_TORQUE_APRILTAG, contact_messages=False)
     K = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
-    cam = PinholeCamera("c", K, _look_at(np.array([0.25, -0.1, 0.15]), np.zeros(3)), 640, 480)
+    cam = PinholeCamera("c", K, look_at(np.array([0.25, -0.1, 0.15]), np.zeros(3)), 640, 480)
     h = BOX_HALF_M
     corners = np.array([[sx * h, sy * h, sz * h] for sx in (-1, 1) for sy in (-1, 1)
                         for sz in (-1, 1)])

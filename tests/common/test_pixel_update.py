@@ -8,22 +8,16 @@ import pytest
 from graspstate.common import frames as fr
 from graspstate.common.estimation import ekf
 from graspstate.common.estimation.pixel_update import PixelUpdateConfig, pixel_update
-from graspstate.common.vision.camera import PinholeCamera
+from graspstate.common.vision.camera import PinholeCamera, look_at
 
 SIGMA_POS, SIGMA_ROT = 0.010, np.radians(5.0)
 SIGMA_PX = 1.0
 K = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
 
 
-def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """X_PC of an OpenCV camera at ``eye`` looking at ``target`` (y down ~ -z_P)."""
-    z = (target - eye) / np.linalg.norm(target - eye)
-    x = np.cross(z, [0.0, 0.0, -1.0])
-    x /= np.linalg.norm(x)
-    return fr.pose(np.column_stack([x, np.cross(z, x), z]), eye)
 
 
-CAMERA = PinholeCamera("test", K, _look_at(np.array([0.3, 0.05, 0.1]), np.zeros(3)), 640, 480)
+CAMERA = PinholeCamera("test", K, look_at(np.array([0.3, 0.05, 0.1]), np.zeros(3)), 640, 480)
 # Two tags' corners on two faces of a 4 cm box (non-coplanar: the pose is fully observed)
 POINTS_O = np.array([[0.02, y, z] for y in (-0.01, 0.01) for z in (-0.01, 0.01)]
                     + [[y, 0.02, z] for y in (-0.01, 0.01) for z in (-0.01, 0.01)]

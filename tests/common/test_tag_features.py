@@ -11,7 +11,7 @@ from graspstate.common import frames as fr
 from graspstate.common.messages import Image
 from graspstate.common.models.objects import ObjectModel, TagDefinition
 from graspstate.common.vision.apriltag import tag_image
-from graspstate.common.vision.camera import PinholeCamera
+from graspstate.common.vision.camera import PinholeCamera, look_at
 from graspstate.common.vision.pnp import solve_pnp
 from graspstate.common.vision.tag_features import TagFeatureExtractor
 
@@ -20,11 +20,6 @@ K = np.array([[560.0, 0.0, 319.5], [0.0, 560.0, 239.5], [0.0, 0.0, 1.0]])
 PX_PER_CELL = 24
 
 
-def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
-    z = (target - eye) / np.linalg.norm(target - eye)
-    x = np.cross(z, [0.0, 0.0, -1.0])
-    x /= np.linalg.norm(x)
-    return fr.pose(np.column_stack([x, np.cross(z, x), z]), eye)
 
 
 def _render(camera: PinholeCamera, X_PO: np.ndarray, tag: TagDefinition) -> Image:
@@ -56,7 +51,7 @@ def test_one_tag_two_cameras_consistent_features(ketchup: ObjectModel) -> None:
     centre, out = X_PT[:3, 3], -X_PT[:3, 2]
     side = np.cross(out, [0.0, 0.0, 1.0])
     side /= np.linalg.norm(side)
-    cams = [PinholeCamera(name, K, _look_at(centre + 0.25 * out + 0.08 * sign * side, centre),
+    cams = [PinholeCamera(name, K, look_at(centre + 0.25 * out + 0.08 * sign * side, centre),
                           W, H) for name, sign in (("left", -1.0), ("right", 1.0))]
     extractor = TagFeatureExtractor(ketchup)
     try:

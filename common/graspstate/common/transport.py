@@ -126,6 +126,13 @@ def open_session(args: argparse.Namespace) -> zenoh.Session:
     return session
 
 
+def session_error(args: argparse.Namespace, exc: zenoh.ZError) -> str:
+    """One line saying why ``open_session(args)`` failed, with the endpoints it was given."""
+    detail = " ".join(str(exc).split())
+    return (f"cannot open the Zenoh session (listen {','.join(args.listen) or '-'}, connect "
+            f"{','.join(args.connect) or '-'}): {detail}")
+
+
 @contextmanager
 def service_session(args: argparse.Namespace) -> Iterator[zenoh.Session]:
     """Open a session from the flags, yield it, close it however the body ends (this also

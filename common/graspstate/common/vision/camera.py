@@ -29,6 +29,16 @@ F64 = NDArray[np.float64]
 MIN_DEPTH_M = 1e-3
 
 
+def look_at(eye_P: ArrayLike, target_P: ArrayLike, up_P: ArrayLike = (0.0, 0.0, 1.0)) -> F64:
+    """``X_PC`` (4, 4) of a camera at ``eye_P`` looking at ``target_P`` (m, in P), OpenCV axes:
+    z towards the target, y down, i.e. ``-up_P`` as near as the view direction allows."""
+    eye, target = np.asarray(eye_P, dtype=float), np.asarray(target_P, dtype=float)
+    z = (target - eye) / np.linalg.norm(target - eye)
+    x = np.cross(z, -np.asarray(up_P, dtype=float))
+    x /= np.linalg.norm(x)
+    return frames.pose(np.column_stack([x, np.cross(z, x), z]), eye)
+
+
 @dataclass(frozen=True)
 class PinholeCamera:
     """One calibrated camera: ``K`` (3, 3), ``X_PC`` (4, 4), the image size in pixels and an id

@@ -69,9 +69,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         session = transport.open_session(args)
     except zenoh.ZError as exc:
-        detail = " ".join(str(exc).split())
-        log.error("cannot open the Zenoh session (listen %s, connect %s): %s",
-                  ",".join(args.listen) or "-", ",".join(args.connect) or "-", detail)
+        log.error("%s", transport.session_error(args, exc))
         return 2
     with contextlib.closing(session):  # closing also undeclares everything declared on it
         try:
