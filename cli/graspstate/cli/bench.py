@@ -10,8 +10,9 @@ Times, in one run (compare the ratios; the machine is shared):
   stage, and the EKF linear algebra (predict + update);
 - the offline replay speed (x real time) of ``joints+torque`` on a recording (``--recording``,
   default the first in the recordings folder, else a synthetic one);
-- the AprilTag detector per camera image (``--apriltag-recording``, default ``ketchup.mcap`` in
-  the recordings folder; skipped without OpenCV, the vision extra);
+- the AprilTag feature path per camera image (decoding, detection, matching to the model's tags;
+  ``--apriltag-recording``, default ``ketchup.mcap`` in the recordings folder; skipped without
+  OpenCV, the vision extra);
 - on the same recording, extracted features per image (``--apriltag-recording``'s images):
   rendering the virtual view and matching it, at the true pose moved by 5 mm / 3 deg;
 - on the same recording, fusing a feature set that arrives ``LATE_MS`` (300 ms) after its
@@ -113,33 +114,39 @@ def time_fusion_steps(hand: HandModel, obj: ObjectModel, fx: GraspFixture, steps
 
 
 def time_apriltag_detection(path: Path, max_images: int = 250) -> dict[str, Any]:
-    """Median and p99 (ms) of ``AprilTagDetector.detect`` (tag36h11, default settings) per
-    camera image of the recording ``path`` (up to ``max_images``, each decoded by cv2 to grey
-    first, not timed), with the image size and the mean number of tags found."""
-    from graspstate.common.vision.apriltag import AprilTagDetector
-    from graspstate.common.vision.pixels import image_pixels  # the vision extra: this row only
+    """Median and p99 (ms) per camera image of the recording ``path`` (up to ``max_images``) of
+    the AprilTag feature path: JPEG decoding, detection (``TagFeatureConfig``: tag36h11, quads on
+    the image decimated by 1.5) and matching to the object's tags
+    (:class:`~graspstate.common.vision.tag_features.TagFeatureExtractor`), with the image size
+    and the mean number of tags that gave features."""
+    from graspstate.common.evaluation import load_models
+    from graspstate.common.recording import read_scene_init
+    from graspstate.common.vision.tag_features import TagFeatureExtractor  # the vision extra
 
+    _, obj = load_models(read_scene_init(path))
     images = []
     with RecordingReader(path) as reader:
         for rec in reader.messages(["camera/image"]):
-            msg = rec.message
-            if not isinstance(msg, Image) or msg.encoding not in ("jpeg", "png"):
-                continue
-            images.append(image_pixels(msg, gray=True))
+            if isinstance(rec.message, Image) and rec.message.encoding in ("jpeg", "png"):
+                images.append(rec.message)
             if len(images) >= max_images:
                 break
     if not images:
         raise ValueError(f"{path}: no JPEG or PNG camera images")
     times, tags = [], []
-    with AprilTagDetector() as detector:
-        detector.detect(images[0])  # the first call builds the decode tables: not timed
-        for gray in images:
+    extractor = TagFeatureExtractor(obj)
+    try:
+        extractor.features(images[0])  # the first call builds the decode tables: not timed
+        for image in images:
             t0 = time.perf_counter()
-            tags.append(len(detector.detect(gray)))
+            found = extractor.features(image)
             times.append(time.perf_counter() - t0)
-    h, w = images[0].shape[:2]
-    return {"recording": str(path), "images": len(images), "width": int(w), "height": int(h),
-            **latency_stats(times, "ms", digits=2), "tags_mean": round(float(np.mean(tags)), 2)}
+            tags.append(len(set(found.tag_ids.tolist())))
+    finally:
+        extractor.close()
+    return {"recording": str(path), "images": len(images), "width": images[0].width,
+            "height": images[0].height, **latency_stats(times, "ms", digits=2),
+            "tags_mean": round(float(np.mean(tags)), 2)}
 
 
 def replay_speed(path: Path, mode: Mode = Mode.JOINTS_TORQUE, config: EkfConfig | None = None,
@@ -360,7 +367,7 @@ def format_report(r: dict[str, Any]) -> str:
                  f"({rp['x_real_time_estimator']:.1f}x estimator only)")
     at = r.get("apriltag")
     if at is not None:
-        lines.append(f"AprilTag detection ({at['width']}x{at['height']}, {at['images']} images "
+        lines.append(f"AprilTag path ({at['width']}x{at['height']}, {at['images']} images "
                      f"of {Path(at['recording']).name}, {at['tags_mean']} tags): median "
                      f"{at['median_ms']:.2f} ms, p99 {at['p99_ms']:.2f} ms")
     ef = r.get("extracted_features")

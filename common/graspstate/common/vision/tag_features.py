@@ -32,6 +32,10 @@ class TagFeatureConfig:
     """Which detections become features (see the module docstring)."""
 
     max_hamming: int = 0  # corrected bit errors accepted: 0 leaves no room for a wrong id
+    # Quads searched on the image decimated by this (corners refined at full resolution): 1.5
+    # halves the time of 1 on the shipped images (7-8 ms against 15-17 ms median) with the same
+    # detections but 7 of 402 of the water bottle's small cap tag, corners within 0.1 px.
+    quad_decimate: float = 1.5
     min_margin: float = 20.0  # libapriltag decision margin (intensity units)
     min_quad_area_px: float = 100.0  # smallest quad area in the image (px^2)
     sigma_px: float = 1.0  # pixel noise the features are published with (px)
@@ -88,7 +92,8 @@ class TagFeatureExtractor:
         self.obj = obj
         self.config = config
         families = sorted({t.family for t in obj.tags})
-        self._detectors = {f: AprilTagDetector(f, max_hamming=max(config.max_hamming, 0))
+        self._detectors = {f: AprilTagDetector(f, quad_decimate=config.quad_decimate,
+                                               max_hamming=max(config.max_hamming, 0))
                            for f in families}
 
     def close(self) -> None:
