@@ -85,7 +85,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--vision-latency-ms", type=float, default=None, metavar="MS",
                         help="camera modes: feature sets reach the estimator this long after "
                         "their image's capture and are fused by rollback (default: the measured "
-                        f"median, rounded up: {DEFAULT_VISION_LATENCY_MS:g} for AprilTag, "
+                        f"path with room for transfer: {DEFAULT_VISION_LATENCY_MS:g} for AprilTag, "
                         f"{DEFAULT_FEATURE_LATENCY_MS:g} for extracted features)")
     parser.add_argument("--hand", default=None, metavar="URDF|NAME",
                         help="hand model instead of the one the recording names")

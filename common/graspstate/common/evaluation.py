@@ -55,8 +55,8 @@ log = get_logger("evaluation")
 
 DEFAULT_MODES: tuple[Mode, ...] = (Mode.RIGID, Mode.JOINTS, Mode.JOINTS_TORQUE)
 # How late a feature set reaches the estimator after its image's capture, offline (ms): the
-# median AprilTag detection time of a shipped image on the 2-core machine of the project
-# (`graspstate bench`: 25-30 ms), rounded up for the image transfer.
+# AprilTag path takes 10 ms (median, `graspstate bench`) on the 2-core machine of the project;
+# 40 ms leaves room for the image's transfer and a queue behind the previous image.
 DEFAULT_VISION_LATENCY_MS = 40.0
 # The same for extracted features: rendering the view and matching it (`graspstate bench`).
 DEFAULT_FEATURE_LATENCY_MS = 150.0
