@@ -8,6 +8,7 @@ Layout (``graspstate config --dump`` prints it with every default and a line on 
       torque: {force_threshold_N: 8.0, ...}      # contacts inferred from the joint torques
       update: {...}
       prediction: {...}
+      vision: {sigma_pixel_px: 4.0, ...}         # camera features (pixels)
       stepping: {update_rate_hz: 25.0, ...}
     transport:            # every service: the Zenoh flags of graspstate.common.transport
       connect: [tcp/192.168.1.10:7447]
