@@ -34,6 +34,7 @@ RESULT_KEYS = {"mode", "terminal_pos_err_mm", "terminal_rot_err_deg", "rms_pos_e
 SYMMETRY_KEYS = {"terminal_tilt_err_deg", "rms_tilt_err_deg", "terminal_pos_err_axial_mm",
                  "terminal_pos_err_radial_mm"}
 CONSISTENCY_KEYS = {"initial_pos_err_mm", "initial_rot_err_deg", "mean_nees", "coverage_95"}
+VISION_KEYS = {"feature_sets", "features_gated"}
 
 
 def write_gripper_recording(folder: Path, duration_s: float = 1.5, rate_hz: float = 200.0,
@@ -134,7 +135,8 @@ def test_eval_cli_json_and_record(gripper_recording: Path, tmp_path: Path, capsy
     rec = doc["recordings"][0]
     assert set(rec) == {"recording", "scenario", "results"}
     assert [r["mode"] for r in rec["results"]] == ["rigid", "joints+torque"]
-    assert all(set(r) == RESULT_KEYS | SYMMETRY_KEYS | CONSISTENCY_KEYS for r in rec["results"])
+    assert all(set(r) == RESULT_KEYS | SYMMETRY_KEYS | CONSISTENCY_KEYS | VISION_KEYS
+               for r in rec["results"])
     counts = {c.key: c.count for c in RecordingReader(out).channels()}
     assert counts == {"graspstate/eval/rigid/estimate": 301,
                       "graspstate/eval/joints+torque/estimate": 301,
@@ -182,3 +184,20 @@ def test_scores_are_the_same_with_and_without_estimate_messages() -> None:
         assert (a.terminal_pos_err_mm, a.terminal_rot_err_deg, a.mean_nees, a.rms_pos_err_mm) \
             == (b.terminal_pos_err_mm, b.terminal_rot_err_deg, b.mean_nees, b.rms_pos_err_mm)
         np.testing.assert_array_equal(a.series.pos_err_mm, b.series.pos_err_mm)
+
+
+def test_camera_modes_count_the_feature_sets_they_fuse() -> None:
+    """Water, first 3 s: the AprilTag modes fuse the tag's sets (10 Hz images, handed over
+    40 ms late), the joint modes none; vision-pnp solves each."""
+    from pathlib import Path
+
+    from graspstate.common.estimation.estimator import Mode
+    from graspstate.common.evaluation import evaluate_recording
+
+    water = Path(__file__).resolve().parents[2] / "recordings" / "water.mcap"
+    res = evaluate_recording(water, (Mode.JOINTS_TORQUE, Mode.JOINTS_TORQUE_APRILTAG,
+                                     Mode.VISION_PNP), duration_s=3.0)
+    sets = {r.mode: r.feature_sets for r in res.results}
+    assert sets["joints+torque"] == 0
+    assert 25 <= sets["joints+torque+apriltag"] <= 31 and 25 <= sets["vision-pnp"] <= 31
+    assert res.results[1].to_json()["feature_sets"] == sets["joints+torque+apriltag"]

@@ -7,8 +7,9 @@ recording in the shape of the paper's Table I; ``--json``: one object
 "terminal_rot_err_deg", "rms_pos_err_mm", "rms_rot_err_deg", "steps", "wall_s",
 "terminal_tilt_err_deg", "rms_tilt_err_deg", "terminal_pos_err_axial_mm",
 "terminal_pos_err_radial_mm", "initial_pos_err_mm", "initial_rot_err_deg", "mean_nees",
-"coverage_95"}]}]}`` (tilt, axial, radial: errors about and along the object's z_O axis removed
-or split off; NEES of the 6-D pose covariance: see :mod:`graspstate.common.evaluation`).
+"coverage_95", "feature_sets", "features_gated"}]}]}`` (tilt, axial, radial: errors about and
+along the object's z_O axis removed or split off; feature sets fused and features gated: the
+camera modes; NEES of the 6-D pose covariance: see :mod:`graspstate.common.evaluation`).
 ``--monte-carlo N [--mc-seed S] [--jobs J]``: N initial estimates per recording drawn from its
 stated initial covariance, every mode on each, statistics per mode instead of one run (see
 :mod:`graspstate.common.monte_carlo`); ``--json`` results then carry ``mc_runs``,
@@ -187,6 +188,9 @@ def format_table(res: RecordingResult) -> str:
     for label, attr, fmt in rows:
         lines.append(f"{label:<24}" + "".join(
             f"{fmt.format(getattr(r, attr)):>{width}}" for r in res.results))
+    if any(Mode.parse(r.mode).uses_vision for r in res.results):
+        lines.append(f"{'feature sets fused':<24}" + "".join(
+            f"{r.feature_sets:>{width}d}" for r in res.results))
     speed = [res.duration_s / r.wall_s if r.wall_s > 0 else float("inf") for r in res.results]
     lines.append(f"{'x real time':<24}" + "".join(f"{s:>{width}.0f}" for s in speed))
     return "\n".join(lines)

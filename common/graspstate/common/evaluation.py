@@ -32,7 +32,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -105,6 +105,9 @@ class ModeResult:
     # EKF's convention (X_true = retract(X_est, delta)), over the scored ground-truth stamps.
     mean_nees: float = math.nan
     coverage_95: float = math.nan  # share of stamps with NEES <= chi2_6(0.95): truth in 95 % set
+    # camera modes: feature sets fused (0: vision did not contribute) and features gated out
+    feature_sets: int = 0
+    features_gated: int = 0
     # errors over time (not compared, not in the JSON: 2000 samples for 20 s of ground truth)
     series: ErrorSeries = field(default=EMPTY_SERIES, compare=False, repr=False)
 
@@ -401,8 +404,10 @@ def evaluate_recording(path: Path | str, modes: Sequence[Mode] = DEFAULT_MODES,
         extractor.close()
     if first_js is None or last_js is None:
         raise RecordingError(f"{path}: no joint states on `{js_key}`")
-    results = tuple(score(m.value, tracks[m], truth, filters[m].stats.accepted, wall[m],
-                          start_ns=first_js) for m in modes)
+    results = tuple(replace(score(m.value, tracks[m], truth, filters[m].stats.accepted, wall[m],
+                                  start_ns=first_js),
+                            feature_sets=filters[m].stats.feature_sets,
+                            features_gated=filters[m].stats.features_gated) for m in modes)
     for m in modes:
         log.debug("%s %s: %s", path.name, m.value, filters[m].stats)
     return RecordingResult(str(path), scene.scenario, (last_js - first_js) * 1e-9, results)

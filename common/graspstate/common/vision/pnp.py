@@ -89,6 +89,7 @@ class PnpBaseline:
             self.failed += 1
             return FeatureOutcome("skipped", reason="solvePnP failed")
         self.solved += 1
+        self.stats.feature_sets += 1
         # Held from now on: a baseline has no history to place a late solution in.
         self._X = X
         if self._state is not None:
