@@ -143,7 +143,6 @@ def pixel_update(prior: ekf.EkfState, camera: PinholeCamera, pixels_px: ArrayLik
         HPH = np.einsum("nkj,jl,nml->nkm", H, state.P, H)
         # a fused feature's residual has covariance R - H P+ H^T (kept positive for few rows)
         C = np.where(used[:, None, None], var * np.eye(2) - HPH, var * np.eye(2) + HPH)
-        C = np.maximum(C, 0.0) * np.eye(2) + (C * (1 - np.eye(2)))
         C[:, [0, 1], [0, 1]] = np.maximum(C[:, [0, 1], [0, 1]], 0.05 * var)
         post = np.full(n, np.nan)
         post[ok] = _block_nis((z - uv)[ok], C[ok])

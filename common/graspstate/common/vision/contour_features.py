@@ -178,7 +178,8 @@ def extract_features(real_gray: U8, view: RenderedView, camera: PinholeCamera, X
     allowed = (near_object & ~near_hand).astype(np.uint8) * 255
     corners_v = _corners(e_virt, cfg, allowed)
     counts["virtual_corners"] = len(corners_v)
-    corners_r = _corners(e_real, cfg)
+    # real Harris corners only when matches must land near one (off by default)
+    corners_r = _corners(e_real, cfg) if cfg.corner_tolerance_px is not None else None
     h, w = real_gray.shape
     r, s = cfg.piece_radius_px, cfg.search_radius_px
     ys_v, xs_v = np.nonzero(e_virt)
@@ -197,7 +198,7 @@ def extract_features(real_gray: U8, view: RenderedView, camera: PinholeCamera, X
         if score > cfg.max_chamfer_px or second - score < cfg.min_chamfer_margin_px:
             continue
         target = c + offset
-        if cfg.corner_tolerance_px is not None and (not len(corners_r) or np.min(
+        if corners_r is not None and (not len(corners_r) or np.min(
                 np.linalg.norm(corners_r - target, axis=1)) > cfg.corner_tolerance_px):
             continue
         src.append(c)
