@@ -116,7 +116,13 @@ def test_every_type_round_trips(kind: type[m.Message]) -> None:
 
 
 def test_every_type_has_a_key_and_keys_map_back() -> None:
-    assert set(m.KEYS.values()) | set(m.TRUTH_KEYS.values()) == set(m.MESSAGE_TYPES)
+    queried = {kind for pair in m.QUERIES.values() for kind in pair}
+    assert (set(m.KEYS.values()) | set(m.TRUTH_KEYS.values()) | set(m.NODE_KEYS.values())
+            | queried) == set(m.MESSAGE_TYPES)
+    for prefix, kind in m.NODE_KEYS.items():
+        assert m.type_for_key(f"graspstate/{prefix}/fusion-joints") is kind
+    with pytest.raises(m.MessageError, match="no message type"):
+        m.type_for_key("graspstate/status")  # the node chunk is missing
     for suffix, kind in m.KEYS.items():
         assert m.type_for_key(f"graspstate/{suffix}") is kind
         assert m.type_for_key(f"robot2/ns/{suffix}") is kind

@@ -250,6 +250,9 @@ class FeatureSet(Message, tag="FeatureSet"):
     pixels_px: list[float]
     points_O: list[float]
     sigma_px: float = 1.0
+    # The camera that saw them: its image key without the last chunk (``graspstate/camera``);
+    # fusion pairs it with that camera's latest CameraInfo. Empty: the only camera.
+    camera: str = ""
 
     def check(self) -> None:
         _choice("source", self.source, ("apriltag", "extracted"))
@@ -423,9 +426,144 @@ class SceneInit(Message, tag="SceneInit"):
                 raise ValueError(f"field `{name}` is {getattr(self, name)}, expected > 0")
 
 
+def _pose_matrix(name: str, values: Sequence[float]) -> None:
+    _length(name, values, 16)
+    _finite(name, values)
+    if list(values[12:]) != [0.0, 0.0, 0.0, 1.0]:
+        raise ValueError(f"field `{name}` last row is {list(values[12:])}, expected [0, 0, 0, 1]")
+
+
+# --- queries between the pipeline's processes (request and reply payloads) ---------------------
+# Poses in queries are 4x4 matrices (16 floats, row-major), not quaternions, so that a query
+# carries the estimator's float64 state bit for bit and a remote answer equals the in-process one.
+
+class ContactQuery(Message, tag="ContactQuery"):
+    """Fusion asks kinematics for the contact candidates at a state: object pose ``X_PO`` in P
+    (4x4 row-major), bias-corrected joints ``q_rad`` (hand order), the hand and object model ids
+    (as in :class:`SceneInit`) and the candidate distance bound (m). Reply: :class:`ContactSet`."""
+
+    hand_model: str
+    object_model: str
+    X_PO: list[float]
+    q_rad: list[float]
+    max_distance_m: float
+
+    def check(self) -> None:
+        _pose_matrix("X_PO", self.X_PO)
+        _finite("q_rad", self.q_rad)
+        _finite("max_distance_m", [self.max_distance_m])
+        if self.max_distance_m < 0.0:
+            raise ValueError(f"field `max_distance_m` is {self.max_distance_m}, expected >= 0")
+
+
+class TorqueQuery(Message, tag="TorqueQuery"):
+    """Fusion asks torque which candidates the measured torques ``tau_Nm`` (N m, hand order) make
+    contacts, with the parameters that decide it (friction cone half-angle, rad; force, N; the
+    pseudo-inverse's ``rcond``; only the nearest candidate with a gap per finger; the distance
+    below which a candidate touches, m; whether touching candidates explain the torques first:
+    :class:`~graspstate.common.estimation.torque.TorqueConfig`).
+    Reply: :class:`TorqueForces`."""
+
+    hand_model: str
+    contacts: list[Contact]
+    tau_Nm: list[float]
+    friction_angle_rad: float
+    force_threshold_N: float
+    rcond: float
+    nearest_per_chain: bool = True
+    touch_distance_m: float = 0.0
+    kinematic_first: bool = True
+
+    def check(self) -> None:
+        _finite("tau_Nm", self.tau_Nm)
+        for name in ("friction_angle_rad", "force_threshold_N", "rcond"):
+            _finite(name, [getattr(self, name)])
+        for i, c in enumerate(self.contacts):
+            if len(c.jacobian) != 3 * len(self.tau_Nm):
+                raise ValueError(f"field `contacts`[{i}].`jacobian` has {len(c.jacobian)} "
+                                 f"elements, expected 3 x {len(self.tau_Nm)} joints")
+
+
+class TorqueForces(Message, tag="TorqueForces"):
+    """Torque's answer: per queried candidate, whether it is a torque contact (``accepted``) and
+    the force the link applies to the object (``forces_N``, n x 3, N, in P)."""
+
+    accepted: list[bool]
+    forces_N: list[float]
+
+    def check(self) -> None:
+        _length("forces_N", self.forces_N, 3 * len(self.accepted))
+        _finite("forces_N", self.forces_N)
+
+
+class ViewQuery(Message, tag="ViewQuery"):
+    """Vision asks fusion what to render for an image captured at ``stamp_ns``. Reply:
+    :class:`EstimateView`."""
+
+
+class EstimateView(Message, tag="EstimateView"):
+    """Fusion's answer to a :class:`ViewQuery`: the estimate in force at ``stamp_ns`` (object pose
+    ``X_PO`` in P, 4x4 row-major, and the bias-corrected joints ``q_rad``) of filter ``mode``;
+    ``found`` is false (and the arrays empty) when ``stamp_ns`` is older than fusion's history or
+    before its first joint state."""
+
+    mode: str
+    found: bool
+    X_PO: list[float] = []
+    q_rad: list[float] = []
+
+    def check(self) -> None:
+        if self.found:
+            _pose_matrix("X_PO", self.X_PO)
+            _finite("q_rad", self.q_rad)
+
+
+# --- what every service says about itself -------------------------------------------------------
+
+SERVICE_STATES = ("starting", "running", "stopping")
+
+
+class Progress(Message, tag="Progress"):
+    """How many inputs of each key a service has handled (done or rejected), published after each
+    one on ``NS/progress/<node>``; ``stamp_ns`` is the last handled input's stamp. A player paced
+    by the pipeline waits on it, so that a replay as fast as possible drops nothing."""
+
+    node: str
+    handled: dict[str, int]
+
+
+class ServiceStatus(Message, tag="ServiceStatus"):
+    """A service's counters, once a second on ``NS/status/<node>`` (``stamp_ns``: the host's wall
+    clock, ns since the epoch, not sensor time): inputs and outputs per key, rejected inputs per
+    reason, the handling latency from receipt to output over the last second (median, p99, ms),
+    the inputs waiting, the input rate (Hz, last second)."""
+
+    service: str
+    node: str
+    host: str
+    pid: int
+    state: str
+    uptime_s: float
+    received: dict[str, int]
+    sent: dict[str, int]
+    rejected: dict[str, int]
+    latency_median_ms: float
+    latency_p99_ms: float
+    queue_depth: int
+    rate_hz: float
+
+    def check(self) -> None:
+        _choice("state", self.state, SERVICE_STATES)
+        _int("pid", self.pid)
+        _int("queue_depth", self.queue_depth)
+        for name in ("uptime_s", "latency_median_ms", "latency_p99_ms", "rate_hz"):
+            _finite(name, [getattr(self, name)])
+
+
 MESSAGE_TYPES: tuple[type[Message], ...] = (
     JointState, Image, CameraInfo, ContactSet, TorqueContacts, FeatureSet, GraspEstimate,
-    GroundTruth, RunTruth, SceneInit,
+    GroundTruth, RunTruth, SceneInit, ContactQuery, TorqueQuery, TorqueForces, ViewQuery,
+    EstimateView, Progress, ServiceStatus,
 )
 
 # Key (below the namespace) -> message type on it. One type per key.
@@ -438,6 +576,19 @@ KEYS: dict[str, type[Message]] = {
     "torque/contacts": TorqueContacts,
     "vision/features": FeatureSet,
     "fusion/estimate": GraspEstimate,
+}
+
+# Keys whose last chunk names the node: ``NS/status/<node>``, ``NS/progress/<node>``.
+NODE_KEYS: dict[str, type[Message]] = {
+    "status": ServiceStatus,
+    "progress": Progress,
+}
+
+# Queryables below the namespace: suffix -> (request payload, reply payload).
+QUERIES: dict[str, tuple[type[Message], type[Message]]] = {
+    "kinematics/query": (ContactQuery, ContactSet),
+    "torque/query": (TorqueQuery, TorqueForces),
+    "fusion/view": (ViewQuery, EstimateView),
 }
 
 # Simulator truth lives on ``truth/<namespace>/<suffix>``: outside the namespace, so that no
@@ -500,6 +651,9 @@ def type_for_key(key: str) -> type[Message]:
     for suffix, kind in KEYS.items():
         if key == suffix or key.endswith("/" + suffix):
             return kind
+    chunks = key.split("/")
+    if len(chunks) >= 2 and chunks[-2] in NODE_KEYS:
+        return NODE_KEYS[chunks[-2]]
     raise MessageError(f"no message type is defined for key `{key}`")
 
 
@@ -545,6 +699,27 @@ def example(kind: type[M], stamp_ns: int = 1_000_000_000, seq: int = 0) -> M:
             "joint_stiffness_Nm_per_rad": 60.0, "encoder_step_rad": 0.0015,
             "torque_offset_Nm": [0.01, -0.01], "torque_noise_Nm": 0.02, "camera_pose_error": pose,
             "exposure_gain_wave": [0.1, 7.0, 0.5], "pixel_noise": 2.0, "jpeg_quality": 80,
+        },
+        "ContactQuery": {
+            "hand_model": "graspstate_hand", "object_model": "ketchup",
+            "X_PO": pose.matrix().ravel().tolist(), "q_rad": [0.1, -0.2], "max_distance_m": 0.01,
+        },
+        "TorqueQuery": {
+            "hand_model": "graspstate_hand", "contacts": [contact], "tau_Nm": [0.01, 0.02],
+            "friction_angle_rad": 0.785, "force_threshold_N": 5.0, "rcond": 1e-3,
+        },
+        "TorqueForces": {"accepted": [True], "forces_N": [0.0, 0.0, 2.0]},
+        "ViewQuery": {},
+        "EstimateView": {
+            "mode": "joints+torque+features", "found": True,
+            "X_PO": pose.matrix().ravel().tolist(), "q_rad": [0.1, -0.2],
+        },
+        "Progress": {"node": "fusion", "handled": {"graspstate/hand/joint_state": 3}},
+        "ServiceStatus": {
+            "service": "fusion", "node": "fusion", "host": "robot", "pid": 4242,
+            "state": "running", "uptime_s": 3.5, "received": {"graspstate/hand/joint_state": 200},
+            "sent": {"graspstate/fusion/estimate": 200}, "rejected": {"out_of_order": 1},
+            "latency_median_ms": 0.4, "latency_p99_ms": 0.9, "queue_depth": 0, "rate_hz": 200.0,
         },
         "SceneInit": {
             "scenario": "ketchup", "hand_model": "graspstate_hand", "object_model": "ketchup",

@@ -81,10 +81,11 @@ from numpy.typing import NDArray
 from graspstate.common import frames as fr
 from graspstate.common.estimation import ekf
 from graspstate.common.estimation.config import EkfConfig
-from graspstate.common.estimation.contacts import ContactCandidates, contacts_from_gjk
+from graspstate.common.estimation.contact_source import ContactSource, LocalContacts
+from graspstate.common.estimation.contacts import ContactCandidates
 from graspstate.common.estimation.health import HealthMonitor
 from graspstate.common.estimation.pixel_update import pixel_update
-from graspstate.common.estimation.torque import finger_chains, infer_torque_contacts
+from graspstate.common.estimation.torque import finger_chains
 from graspstate.common.log import get_logger
 from graspstate.common.messages import FeatureSet, GraspEstimate, JointState, Pose, SceneInit
 from graspstate.common.models.hand import HandModel
@@ -233,10 +234,15 @@ class GraspEKF:
     ``hand``: a :class:`~graspstate.common.models.hand.HandModel`; ``obj``: an
     :class:`~graspstate.common.models.objects.ObjectModel`; ``scene_init`` gives ``X_PO_init`` and
     the initial standard deviations; the state starts at the first joint state's stamp.
+    ``contacts``: where the contacts come from (default: computed in this process,
+    :class:`~graspstate.common.estimation.contact_source.LocalContacts`); when a source raises
+    :class:`~graspstate.common.estimation.contact_source.ContactSourceError`, the step leaves the
+    estimator as it was and the error propagates (the joint state may be given again).
     """
 
     def __init__(self, hand: HandModel, obj: ObjectModel, scene_init: SceneInit, mode: Mode | str,
-                 config: EkfConfig | None = None, *, contact_messages: bool = True) -> None:
+                 config: EkfConfig | None = None, *, contact_messages: bool = True,
+                 contacts: ContactSource | None = None) -> None:
         self.mode = Mode.parse(mode) if isinstance(mode, str) else mode
         if self.mode is Mode.VISION_PNP:
             raise ValueError("vision-pnp is a baseline without a filter: "
@@ -244,7 +250,7 @@ class GraspEKF:
         self.hand, self.obj, self.scene = hand, obj, scene_init
         self.config = config or EkfConfig()
         self.contact_messages = contact_messages  # False: estimates without contacts (faster)
-        self._ws = hand.new_workspace()
+        self.contacts: ContactSource = contacts or LocalContacts(hand, obj)
         self._names = list(hand.joint_names)
         # The finger of each link (-1: palm/trunk), for the torque stage and the prediction.
         self._chain = finger_chains(hand)
@@ -344,7 +350,17 @@ class GraspEKF:
         return self._step(inputs)
 
     def _step(self, inputs: StepInputs) -> _Outcome:
-        """One accepted joint state (also when a rollback re-runs it)."""
+        """One accepted joint state (also when a rollback re-runs it). A contact source error
+        leaves the estimator as before (only the state and the stamp change before the last
+        query)."""
+        state0, stamp0 = self._state, self._last_stamp
+        try:
+            return self._step_once(inputs)
+        except Exception:
+            self._state, self._last_stamp = state0, stamp0
+            raise
+
+    def _step_once(self, inputs: StepInputs) -> _Outcome:
         self._last_stamp = inputs.stamp_ns
         if self._state is None:
             s = self.scene
@@ -387,10 +403,16 @@ class GraspEKF:
 
     # --- visual features --------------------------------------------------------------------
 
-    def fuse_features(self, camera: PinholeCamera, features: FeatureSet) -> FeatureOutcome:
+    def fuse_features(self, camera: PinholeCamera, features: FeatureSet,
+                      corrected: list[GraspEstimate] | None = None) -> FeatureOutcome:
         """Fuse ``features`` (pixels seen by ``camera`` at the set's capture stamp) at that stamp,
         rolling back and re-running the later events if it comes late (module docstring). The
-        pixel std is the larger of the set's own and ``sigma_pixel_px``."""
+        pixel std is the larger of the set's own and ``sigma_pixel_px``.
+
+        ``corrected``: if given, the estimate of every joint state the rollback re-ran is
+        appended to it, flagged ``corrected`` (what a service re-publishes). A contact source
+        error during the rollback restores the history and state as they were (the set is not
+        fused) and propagates."""
         if features.source not in self.mode.feature_sources:
             return FeatureOutcome("ignored", reason=f"mode {self.mode.value} does not fuse "
                                                     f"{features.source} features")
@@ -408,15 +430,26 @@ class GraspEKF:
         vis = VisualInputs(t, camera, np.asarray(features.pixels_px, dtype=float).reshape(-1, 2),
                            np.asarray(features.points_O, dtype=float).reshape(-1, 3),
                            max(features.sigma_px, self.config.sigma_pixel_px), features.source)
+        saved, now = tuple(self._history), self._snapshot()
         later = [self._history.pop() for _ in range(len(self._history) - 1 - i)][::-1]
         if later:
             self._restore(self._history[-1].memory)
-        outcome = self._apply_visual(vis, self._history[-1].order_ns)
-        for entry in later:  # the rollback: every later event from its stored inputs
-            if isinstance(entry.inputs, StepInputs):
-                self._step(entry.inputs)
-            else:
-                self._apply_visual(entry.inputs, entry.order_ns)
+        stats = dataclasses.replace(self.stats)
+        try:
+            outcome = self._apply_visual(vis, self._history[-1].order_ns)
+            for entry in later:  # the rollback: every later event from its stored inputs
+                if isinstance(entry.inputs, StepInputs):
+                    out = self._step(entry.inputs)
+                    if corrected is not None:
+                        out.flags.append("corrected")
+                        corrected.append(self._estimate(*out))
+                else:
+                    self._apply_visual(entry.inputs, entry.order_ns)
+        except Exception:
+            self._history = deque(saved)
+            self._restore(now)
+            self.stats = stats
+            raise
         if later:
             self.stats.late_sets += 1
             self.stats.replayed_steps += len(later)
@@ -444,8 +477,8 @@ class GraspEKF:
 
     def candidates(self, state: ekf.EkfState, q_meas: F64) -> ContactCandidates:
         """Contact candidates (GJK) at ``state`` for the measured joints ``q_meas`` (rad)."""
-        return contacts_from_gjk(self.hand, self._ws, self.obj, state.X_PO,
-                                 q_meas - state.bias_rad, max_distance_m=self.config.max_distance_m)
+        return self.contacts.candidates(state.X_PO, q_meas - state.bias_rad,
+                                        self.config.max_distance_m)
 
     def select_contacts(self, cands: ContactCandidates, tau: F64 | None,
                         flags: list[str] | None = None) -> tuple[ContactCandidates, F64 | None]:
@@ -459,8 +492,8 @@ class GraspEKF:
             if tau is None:
                 flags.append("no_torque")
             else:
-                accepted, all_forces = infer_torque_contacts(
-                    cands, tau, self._chain, self.config.torque_config())
+                accepted, all_forces = self.contacts.torque_contacts(
+                    cands, tau, self.config.torque_config())
                 mask |= accepted
                 forces = all_forces[mask]
         return cands.select(mask), forces

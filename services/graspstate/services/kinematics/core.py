@@ -1,7 +1,8 @@
 """The kinematics service's pure core: contact candidates at a state, as arrays or a message.
 
-No Zenoh here (the service wraps it). Stateless apart from the pinocchio workspace it owns: the
-answer is a pure function of ``(X_PO, q_rad)`` (``q_rad`` already bias-corrected by the caller).
+No Zenoh here (the service wraps it). Stateless apart from the pinocchio workspaces it owns: the
+answer is a pure function of ``(X_PO, q_rad)`` (``q_rad`` already bias-corrected by the caller)
+and of the models, which a :class:`~graspstate.common.messages.ContactQuery` names.
 Conventions of the candidates: :mod:`graspstate.common.estimation.contacts`.
 """
 
@@ -14,6 +15,7 @@ from graspstate.common import messages
 from graspstate.common.estimation.contacts import ContactCandidates, contacts_from_gjk
 from graspstate.common.models.hand import HandModel
 from graspstate.common.models.objects import ObjectModel
+from graspstate.common.models.registry import hand_named, object_named
 
 F64 = NDArray[np.float64]
 
@@ -40,14 +42,16 @@ class KinematicsCore:
         self.max_distance_m = float(max_distance_m)
         self._ws = hand.new_workspace()
 
-    def candidates(self, X_PO: ArrayLike, q_rad: ArrayLike) -> ContactCandidates:
-        """Candidates at object pose ``X_PO`` (4, 4) in P and joints ``q_rad`` (nq,).
+    def candidates(self, X_PO: ArrayLike, q_rad: ArrayLike,
+                   max_distance_m: float | None = None) -> ContactCandidates:
+        """Candidates at object pose ``X_PO`` (4, 4) in P and joints ``q_rad`` (nq,), within
+        ``max_distance_m`` (default: the core's).
 
         Raises ``ValueError`` for a non-finite or wrongly shaped input (nothing is computed).
         """
         X, q = _checked(X_PO, q_rad, self.hand.nq)
-        return contacts_from_gjk(self.hand, self._ws, self.obj, X, q,
-                                 max_distance_m=self.max_distance_m)
+        bound = self.max_distance_m if max_distance_m is None else max_distance_m
+        return contacts_from_gjk(self.hand, self._ws, self.obj, X, q, max_distance_m=bound)
 
     def contacts(self, X_PO: ArrayLike, q_rad: ArrayLike, stamp_ns: int,
                  seq: int) -> messages.ContactSet:
@@ -55,3 +59,34 @@ class KinematicsCore:
         cands = self.candidates(X_PO, q_rad)
         return messages.ContactSet(stamp_ns=stamp_ns, seq=seq,
                                    contacts=cands.to_messages(self.hand), nq=self.hand.nq)
+
+
+class KinematicsAnswers:
+    """Answers :class:`~graspstate.common.messages.ContactQuery` for any models it names (one
+    :class:`KinematicsCore` per hand and object, made on first use)."""
+
+    def __init__(self) -> None:
+        self._cores: dict[tuple[str, str], KinematicsCore] = {}
+
+    def core(self, hand_model: str, object_model: str) -> KinematicsCore:
+        """The core of these models; ``ValueError`` naming the model that cannot be loaded."""
+        key = (hand_model, object_model)
+        if key not in self._cores:
+            try:
+                hand = hand_named(hand_model)
+            except (OSError, ValueError) as exc:
+                raise ValueError(f"hand model {hand_model!r}: {exc}") from None
+            try:
+                obj = object_named(object_model)
+            except (OSError, ValueError) as exc:
+                raise ValueError(f"object model {object_model!r}: {exc}") from None
+            self._cores[key] = KinematicsCore(hand, obj)
+        return self._cores[key]
+
+    def answer(self, query: messages.ContactQuery) -> messages.ContactSet:
+        """The candidates the query asks for, stamped and numbered like it."""
+        core = self.core(query.hand_model, query.object_model)
+        cands = core.candidates(np.asarray(query.X_PO).reshape(4, 4), query.q_rad,
+                                query.max_distance_m)
+        return messages.ContactSet(stamp_ns=query.stamp_ns, seq=query.seq,
+                                   contacts=cands.to_messages(core.hand), nq=core.hand.nq)

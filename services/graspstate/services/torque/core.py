@@ -22,6 +22,7 @@ from graspstate.common.estimation.torque import (
     torque_contact_forces,
 )
 from graspstate.common.models.hand import HandModel
+from graspstate.common.models.registry import hand_named
 
 F64 = NDArray[np.float64]
 
@@ -77,3 +78,39 @@ class TorqueCore:
         cands = ContactCandidates.from_messages(contact_set.contacts, hand)
         accepted, forces = self.infer(cands, tau_Nm)
         return self.to_message(accepted, forces, hand, stamp_ns, seq)
+
+
+class TorqueAnswers:
+    """Answers :class:`~graspstate.common.messages.TorqueQuery`: the torque stage with the
+    parameters the query carries, for the hand it names (the fusion that asks owns the
+    parameters, so a distributed run decides exactly as the in-process estimator)."""
+
+    def __init__(self) -> None:
+        self._chains: dict[str, tuple[HandModel, NDArray[np.int64]]] = {}
+
+    def _hand(self, hand_model: str) -> tuple[HandModel, NDArray[np.int64]]:
+        if hand_model not in self._chains:
+            try:
+                hand = hand_named(hand_model)
+            except (OSError, ValueError) as exc:
+                raise ValueError(f"hand model {hand_model!r}: {exc}") from None
+            self._chains[hand_model] = (hand, finger_chains(hand))
+        return self._chains[hand_model]
+
+    def answer(self, query: messages.TorqueQuery) -> messages.TorqueForces:
+        """Accepted mask and forces over the queried candidates, stamped like the query."""
+        hand, chains = self._hand(query.hand_model)
+        if len(query.tau_Nm) != hand.nq:
+            raise ValueError(f"tau_Nm has {len(query.tau_Nm)} values, hand {query.hand_model!r} "
+                             f"has {hand.nq} joints")
+        cands = ContactCandidates.from_messages(query.contacts, hand)
+        config = TorqueConfig(friction_angle_rad=query.friction_angle_rad,
+                              force_threshold_N=query.force_threshold_N, rcond=query.rcond,
+                              nearest_per_chain=query.nearest_per_chain,
+                              touch_distance_m=query.touch_distance_m,
+                              kinematic_first=query.kinematic_first)
+        accepted, forces = infer_torque_contacts(cands, np.asarray(query.tau_Nm, dtype=float),
+                                                 chains, config)
+        return messages.TorqueForces(stamp_ns=query.stamp_ns, seq=query.seq,
+                                     accepted=[bool(a) for a in accepted],
+                                     forces_N=forces.ravel().tolist())

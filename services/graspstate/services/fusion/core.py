@@ -1,0 +1,209 @@
+"""The fusion service's pure core: one estimator per run, fed messages in arrival order.
+
+No Zenoh here (the service wraps it). What the core adds to
+:class:`~graspstate.common.estimation.estimator.GraspEKF` is what a long-running process needs:
+
+- **runs**: a :class:`~graspstate.common.messages.SceneInit` starts a run (models loaded by the
+  ids it names, the estimator reset); the same SceneInit again (same stamp and content, e.g. a
+  driver re-sending it for late joiners) changes nothing. Joint states before any SceneInit are
+  rejected (``no_scene``).
+- **cameras**: the CameraInfo of each camera over the last ``history_s``; a feature set is fused
+  with its camera's info at or before the set's stamp (the camera may move in P).
+- **feature sets ahead of the joints**: a set stamped after the newest joint state (the vision
+  PC's clock ahead, the joint link slower) waits, up to ``pending_s``, until a joint state at or
+  after its stamp arrives, and is then fused at its stamp. So every set is fused at its capture
+  time whatever the arrival order, and the final estimates do not depend on process timing.
+- **corrected estimates**: a set fused by rollback re-runs the later joint states; their new
+  estimates come back flagged ``corrected``, for the service to re-publish.
+
+Every ``on_*`` returns a :class:`Handled`: the estimates to publish and, if the input was not
+used, the reason (the service counts it).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import msgspec
+
+from graspstate.common.estimation.config import EkfConfig
+from graspstate.common.estimation.contact_source import ContactSource
+from graspstate.common.estimation.estimator import GraspEKF, Mode
+from graspstate.common.messages import (
+    CameraInfo,
+    EstimateView,
+    FeatureSet,
+    GraspEstimate,
+    JointState,
+    SceneInit,
+    ViewQuery,
+)
+from graspstate.common.models.hand import HandModel
+from graspstate.common.models.objects import ObjectModel
+from graspstate.common.models.registry import hand_named, object_named
+from graspstate.common.vision.camera import PinholeCamera
+from graspstate.common.vision.pnp import PnpBaseline
+
+ContactsFactory = Callable[[HandModel, ObjectModel, SceneInit], ContactSource]
+
+
+@dataclass(slots=True)
+class Handled:
+    """What one input gave: estimates to publish (in order) and the rejection reason, if any."""
+
+    estimates: list[GraspEstimate] = field(default_factory=list)
+    rejected: str | None = None
+
+
+@dataclass(slots=True)
+class _Run:
+    scene: SceneInit
+    hand: HandModel
+    obj: ObjectModel
+    filter: GraspEKF | PnpBaseline
+    newest_js_ns: int | None = None
+
+
+class FusionCore:
+    """The estimator of ``mode`` with ``config``; ``contacts(hand, obj, scene)`` makes the
+    contact source of each run (None: computed in this process)."""
+
+    def __init__(self, mode: Mode | str, config: EkfConfig | None = None,
+                 contacts: ContactsFactory | None = None, *, pending_s: float = 1.0,
+                 max_pending: int = 64) -> None:
+        self.mode = Mode.parse(mode) if isinstance(mode, str) else mode
+        self.config = config or EkfConfig()
+        self._contacts = contacts
+        self.pending_s, self.max_pending = pending_s, max_pending
+        self.run: _Run | None = None
+        self._cameras: dict[str, deque[CameraInfo]] = {}
+        self._pending: list[FeatureSet] = []
+        self.runs = 0
+
+    # --- inputs -----------------------------------------------------------------------------
+    def on_scene(self, scene: SceneInit) -> Handled:
+        """Start a run (or keep the current one if ``scene`` is the same SceneInit)."""
+        if self.run is not None and same_scene(self.run.scene, scene):
+            return Handled()
+        try:
+            hand, obj = hand_named(scene.hand_model), object_named(scene.object_model)
+        except (OSError, ValueError) as exc:
+            self.run = None
+            return Handled(rejected=f"models: {exc}")
+        if list(scene.joint_names) != list(hand.joint_names):
+            self.run = None
+            return Handled(rejected=f"SceneInit joint names do not match hand {scene.hand_model}")
+        filt: GraspEKF | PnpBaseline
+        if self.mode is Mode.VISION_PNP:
+            filt = PnpBaseline(scene, hand.nq)
+        else:
+            source = None if self._contacts is None else self._contacts(hand, obj, scene)
+            filt = GraspEKF(hand, obj, scene, self.mode, self.config, contacts=source)
+        self.run = _Run(scene, hand, obj, filt)
+        self._cameras.clear()
+        self._pending.clear()
+        self.runs += 1
+        return Handled()
+
+    def on_joint_state(self, js: JointState) -> Handled:
+        """Step the filter; the estimate at ``js``'s stamp, then what waiting sets gave."""
+        run = self.run
+        if run is None:
+            return Handled(rejected="no_scene")
+        before = run.filter.stats
+        dup, ooo, names = before.duplicate, before.out_of_order, before.bad_names
+        est = run.filter.step(js)
+        if est is None:
+            s = run.filter.stats
+            reason = ("duplicate" if s.duplicate > dup else "out_of_order" if s.out_of_order > ooo
+                      else "bad_names" if s.bad_names > names else "rejected")
+            return Handled(rejected=reason)
+        run.newest_js_ns = js.stamp_ns
+        out = Handled([est])
+        due = [fs for fs in self._pending if fs.stamp_ns <= js.stamp_ns]
+        if due:
+            self._pending = [fs for fs in self._pending if fs.stamp_ns > js.stamp_ns]
+            for fs in sorted(due, key=lambda f: f.stamp_ns):
+                out.estimates += self._fuse(fs).estimates
+        return out
+
+    def on_camera_info(self, camera_id: str, info: CameraInfo) -> Handled:
+        """Keep ``info`` for ``camera_id`` (the image key without its last chunk)."""
+        infos = self._cameras.setdefault(camera_id, deque())
+        if infos and info.stamp_ns <= infos[-1].stamp_ns:
+            return Handled() if info == infos[-1] else Handled(rejected="camera_info_out_of_order")
+        infos.append(info)
+        horizon = info.stamp_ns - round(self.config.history_s * 1e9)
+        while len(infos) > 1 and infos[1].stamp_ns <= horizon:
+            infos.popleft()
+        return Handled()
+
+    def on_features(self, fs: FeatureSet) -> Handled:
+        """Fuse ``fs`` at its stamp now, or hold it until the joints reach its stamp."""
+        run = self.run
+        if run is None:
+            return Handled(rejected="no_scene")
+        if fs.source not in self.mode.feature_sources:
+            return Handled(rejected="source_not_fused")
+        if run.newest_js_ns is None or fs.stamp_ns > run.newest_js_ns:
+            ahead = run.newest_js_ns is not None and (
+                fs.stamp_ns - run.newest_js_ns > self.pending_s * 1e9)
+            if ahead or len(self._pending) >= self.max_pending:
+                return Handled(rejected="future")
+            self._pending.append(fs)
+            return Handled()
+        return self._fuse(fs)
+
+    def _fuse(self, fs: FeatureSet) -> Handled:
+        assert self.run is not None
+        camera = self.camera_for(fs.camera, fs.stamp_ns)
+        if camera is None:
+            return Handled(rejected="no_camera_info")
+        corrected: list[GraspEstimate] = []
+        filt = self.run.filter
+        if isinstance(filt, GraspEKF):
+            outcome = filt.fuse_features(camera, fs, corrected)
+        else:
+            outcome = filt.fuse_features(camera, fs)
+        if outcome.status in ("too_old", "future", "before_start"):
+            return Handled(corrected, rejected=outcome.status)
+        return Handled(corrected)
+
+    # --- reads ------------------------------------------------------------------------------
+    def camera_for(self, camera_id: str, stamp_ns: int) -> PinholeCamera | None:
+        """The camera ``camera_id`` (``""``: the only one) as its info at or before ``stamp_ns``
+        describes it."""
+        if not camera_id and len(self._cameras) == 1:
+            camera_id = next(iter(self._cameras))
+        infos = self._cameras.get(camera_id)
+        if not infos:
+            return None
+        best = None
+        for info in infos:
+            if info.stamp_ns <= stamp_ns:
+                best = info
+        return None if best is None else PinholeCamera.from_info(camera_id, best)
+
+    def view(self, query: ViewQuery) -> EstimateView:
+        """What to render for an image captured at ``query.stamp_ns``."""
+        run = self.run
+        view = (run.filter.view_at(query.stamp_ns)
+                if run is not None and isinstance(run.filter, GraspEKF) else None)
+        if view is None:
+            return EstimateView(stamp_ns=query.stamp_ns, seq=query.seq, mode=self.mode.value,
+                                found=False)
+        X_PO, q_rad = view
+        return EstimateView(stamp_ns=query.stamp_ns, seq=query.seq, mode=self.mode.value,
+                            found=True, X_PO=X_PO.ravel().tolist(), q_rad=q_rad.tolist())
+
+    @property
+    def pending(self) -> int:
+        """Feature sets waiting for the joints to reach their stamp."""
+        return len(self._pending)
+
+
+def same_scene(a: SceneInit, b: SceneInit) -> bool:
+    """Whether two SceneInit messages describe the same run (all fields but ``seq``)."""
+    return msgspec.structs.replace(a, seq=0) == msgspec.structs.replace(b, seq=0)

@@ -1,0 +1,138 @@
+"""The vision service's pure core: feature sets from camera images, stamped at capture.
+
+No Zenoh here (the service wraps it). Per run (a SceneInit names the object and hand):
+
+- ``apriltag``: the tag corners of the object's tags
+  (:class:`~graspstate.common.vision.tag_features.TagFeatureExtractor`), independent of the
+  estimate;
+- ``extracted``: contour features matched against a view rendered at the estimate for the
+  image's capture time (:class:`~graspstate.common.vision.recorded_features.ContourFeatureSource`);
+  ``view(stamp_ns)`` gives that estimate (the service asks fusion for it).
+
+:meth:`VisionCore.on_image` returns the sets of one image, in source order, with
+``FeatureSet.camera`` set to the camera id (the image key without its last chunk); an image
+that gives no feature gives no set (as offline evaluation does).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import msgspec
+import numpy as np
+from numpy.typing import NDArray
+
+from graspstate.common.messages import CameraInfo, FeatureSet, Image, SceneInit
+from graspstate.common.models.registry import hand_named, object_named
+from graspstate.common.vision.camera import PinholeCamera
+from graspstate.common.vision.pixels import image_pixels
+from graspstate.common.vision.recorded_features import ContourFeatureSource, TimedImage
+from graspstate.common.vision.tag_features import TagFeatureConfig, TagFeatureExtractor
+
+F64 = NDArray[np.float64]
+ViewFn = Callable[[int], "tuple[F64, F64] | None"]
+SOURCES = ("apriltag", "extracted")
+
+
+def parse_sources(text: str) -> tuple[str, ...]:
+    """``apriltag,extracted`` -> the sources; ``ValueError`` naming an unknown one."""
+    names = tuple(s.strip() for s in text.split(",") if s.strip())
+    bad = [s for s in names if s not in SOURCES]
+    if bad or not names:
+        raise ValueError(f"--sources {text!r}: expected a comma-separated subset of {SOURCES}")
+    return names
+
+
+@dataclass
+class _View:
+    """Adapts a view function to ContourFeatureSource's ``view_at``."""
+
+    fn: ViewFn
+
+    def view_at(self, stamp_ns: int) -> tuple[F64, F64] | None:
+        return self.fn(stamp_ns)
+
+
+class VisionCore:
+    """Features of ``sources``; ``view`` is needed for ``extracted``."""
+
+    def __init__(self, sources: tuple[str, ...], view: ViewFn | None = None,
+                 tag_config: TagFeatureConfig | None = None, history_s: float = 2.0) -> None:
+        if "extracted" in sources and view is None:
+            raise ValueError("extracted features need the estimate's view (a view function)")
+        self.sources, self._view = sources, view
+        self.tag_config = tag_config or TagFeatureConfig()
+        self.history_s = history_s
+        self.scene: SceneInit | None = None
+        self._tags: TagFeatureExtractor | None = None
+        self._contours: ContourFeatureSource | None = None
+        self._infos: dict[str, deque[CameraInfo]] = {}
+        self._seq = 0
+
+    def close(self) -> None:
+        if self._tags is not None:
+            self._tags.close()
+        if self._contours is not None:
+            self._contours.close()
+        self._tags = self._contours = None
+
+    def on_scene(self, scene: SceneInit) -> str | None:
+        """Start a run for ``scene`` (nothing if it is the current one); a reason if rejected."""
+        if self.scene is not None and (msgspec.structs.replace(self.scene, seq=0)
+                                       == msgspec.structs.replace(scene, seq=0)):
+            return None
+        self.close()
+        self.scene = None
+        try:
+            obj = object_named(scene.object_model)
+            hand = hand_named(scene.hand_model) if "extracted" in self.sources else None
+        except (OSError, ValueError) as exc:
+            return f"models: {exc}"
+        if "apriltag" in self.sources:
+            self._tags = TagFeatureExtractor(obj, self.tag_config)
+        if hand is not None:
+            self._contours = ContourFeatureSource(hand, obj)
+        self.scene = scene
+        self._infos.clear()
+        return None
+
+    def on_camera_info(self, camera_id: str, info: CameraInfo) -> None:
+        infos = self._infos.setdefault(camera_id, deque())
+        if infos and info.stamp_ns <= infos[-1].stamp_ns:
+            return
+        infos.append(info)
+        while len(infos) > 1 and infos[1].stamp_ns <= info.stamp_ns - self.history_s * 1e9:
+            infos.popleft()
+
+    def camera(self, camera_id: str, stamp_ns: int) -> PinholeCamera | None:
+        """The camera as its latest info at or before ``stamp_ns`` describes it."""
+        best = None
+        for info in self._infos.get(camera_id, ()):
+            if info.stamp_ns <= stamp_ns:
+                best = info
+        return None if best is None else PinholeCamera.from_info(camera_id, best)
+
+    def on_image(self, camera_id: str, image: Image) -> tuple[list[FeatureSet], str | None]:
+        """The feature sets of ``image`` and, if it could not be used, why."""
+        if self.scene is None:
+            return [], "no_scene"
+        camera = self.camera(camera_id, image.stamp_ns)
+        if camera is None:
+            return [], "no_camera_info"
+        self._seq += 1
+        out: list[FeatureSet] = []
+        if self._tags is not None:
+            found = self._tags.features(image)
+            if len(found):
+                fs = found.to_message(image.stamp_ns, self.tag_config.sigma_px, seq=self._seq)
+                out.append(msgspec.structs.replace(fs, camera=camera_id))
+        if self._contours is not None:
+            assert self._view is not None
+            item = TimedImage(image.stamp_ns, camera, image.stamp_ns,
+                              image_pixels(image, gray=True))
+            made = self._contours.features(_View(self._view), item)
+            if made is not None:
+                out.append(msgspec.structs.replace(made, seq=self._seq, camera=camera_id))
+        return out, None
