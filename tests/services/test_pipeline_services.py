@@ -1,0 +1,319 @@
+"""Each pipeline service as a real process on loopback, fed recorded messages over Zenoh, its
+output compared with its in-process core (kinematics, torque, fusion, vision).
+
+One router session (the test's) listens; every service connects to it. The processes are shared
+by the tests of this module (starting them costs a few seconds each on two cores).
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import msgspec
+import numpy as np
+import pytest
+import zenoh
+
+from graspstate.common import messages, transport
+from graspstate.common.estimation.config import EkfConfig
+from graspstate.common.estimation.estimator import GraspEKF
+from graspstate.common.estimation.torque import infer_torque_contacts
+from graspstate.common.evaluation import load_models
+from graspstate.common.recording import RecordingReader
+from graspstate.common.vision.recorded_features import tag_feature_sets
+from graspstate.services.kinematics.core import KinematicsCore
+from graspstate.services.torque.core import TorqueCore
+from tests.helpers import GraspstateProcess, endpoint, free_port, wait_for_service, wait_until
+
+REPO = Path(__file__).resolve().parents[2]
+KETCHUP = REPO / "recordings" / "ketchup.mcap"
+NS = "graspstate"
+NODES = {  # node id -> argv after `service`
+    "kinematics": ["kinematics"],
+    "torque": ["torque"],
+    "fusion": ["fusion", "--estimator", "joints+torque", "--node", "fusion"],
+    "fusion-tag": ["fusion", "--estimator", "joints+torque+apriltag", "--node", "fusion-tag",
+                   "--output-view", "fusion/tag/view", "--status-period", "0.3"],
+    "vision": ["vision", "--sources", "apriltag"],
+}
+
+
+@dataclass
+class Pipeline:
+    router: zenoh.Session
+    endpoint: str
+    procs: dict[str, GraspstateProcess]
+    log_dir: Path
+
+
+@pytest.fixture(scope="module")
+def pipeline(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Pipeline]:
+    log_dir = tmp_path_factory.mktemp("pipeline")
+    ep = endpoint(free_port())
+    router = transport.open_session(transport.transport_args(listen=[ep], mode="router"))
+    procs = {node: GraspstateProcess(["service", *argv, "--connect", ep], log_dir, node)
+             for node, argv in NODES.items()}
+    try:
+        for node, proc in procs.items():
+            wait_for_service(router, node, proc, timeout_s=60.0)
+        yield Pipeline(router, ep, procs, log_dir)
+    finally:
+        for proc in procs.values():
+            proc.kill()
+        router.close()
+
+
+@dataclass
+class Recorded:
+    scene: messages.SceneInit
+    joint_states: list[messages.JointState]
+    images: list[tuple[str, messages.Message]]  # (key, Image or CameraInfo) in time order
+
+
+@pytest.fixture(scope="module")
+def ketchup() -> Recorded:
+    end = None
+    with RecordingReader(KETCHUP) as reader:
+        scene = reader.first("graspstate/scene/init")
+        js_first = next(iter(reader.messages(keys=["graspstate/hand/joint_state"])))
+        end = js_first.stamp_ns + round(2.5e9)
+        jss = [r.message for r in reader.messages(keys=["graspstate/hand/joint_state"],
+                                                  end_ns=end)]
+        cams = [(r.key, r.message) for r in reader.messages(
+            keys=["graspstate/camera/image", "graspstate/camera/info"], end_ns=end)]
+    assert isinstance(scene, messages.SceneInit)
+    return Recorded(scene, [m for m in jss if isinstance(m, messages.JointState)], cams)
+
+
+class Collector:
+    """Decoded samples of one key, and a condition to wait on."""
+
+    def __init__(self, session: zenoh.Session, key: str, kind: type[messages.Message]) -> None:
+        self.items: list[messages.Message] = []
+        self.cond = threading.Condition()
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            msg = messages.decode(kind, sample.payload.to_bytes())
+            with self.cond:
+                self.items.append(msg)
+                self.cond.notify_all()
+
+        self.sub = session.declare_subscriber(key, on_sample)
+
+    def wait(self, predicate, timeout_s: float = 30.0) -> None:  # type: ignore[no-untyped-def]
+        with self.cond:
+            assert self.cond.wait_for(lambda: predicate(self.items), timeout_s), (
+                f"timed out with {len(self.items)} samples")
+
+    def close(self) -> None:
+        self.sub.undeclare()
+
+
+def ask(session: zenoh.Session, key: str, request: messages.Message,
+        reply: type[messages.M]) -> messages.M | str:
+    """The decoded reply, or the error reply's text."""
+    for r in session.get(key, payload=messages.encode(request), timeout=10.0):
+        if r.ok is not None:
+            return messages.decode(reply, r.ok.payload.to_bytes())
+        assert r.err is not None
+        return r.err.payload.to_string()
+    raise AssertionError(f"no reply on {key}")
+
+
+# --------------------------------------------------------------------------- kinematics, torque
+
+def test_kinematics_and_torque_answer_as_their_cores(pipeline: Pipeline, ketchup: Recorded) -> None:
+    hand, obj = load_models(ketchup.scene)
+    X = ketchup.scene.X_PO_init.matrix()
+    kin, tq = KinematicsCore(hand, obj), TorqueCore.for_hand(hand)
+    cfg = EkfConfig().torque_config()
+    for js in ketchup.joint_states[::100]:
+        q = np.asarray(js.q_rad)
+        query = messages.ContactQuery(stamp_ns=js.stamp_ns, hand_model=ketchup.scene.hand_model,
+                                      object_model=ketchup.scene.object_model,
+                                      X_PO=X.ravel().tolist(), q_rad=q.tolist(),
+                                      max_distance_m=0.01)
+        got = ask(pipeline.router, f"{NS}/kinematics/query", query, messages.ContactSet)
+        assert isinstance(got, messages.ContactSet), got
+        want = kin.candidates(X, q, 0.01)
+        assert got.stamp_ns == js.stamp_ns
+        assert got.contacts == want.to_messages(hand)  # float64 all the way: equal, not close
+        tq_query = messages.TorqueQuery(
+            stamp_ns=js.stamp_ns, hand_model=ketchup.scene.hand_model, contacts=got.contacts,
+            tau_Nm=list(js.tau_Nm or []), friction_angle_rad=cfg.friction_angle_rad,
+            force_threshold_N=cfg.force_threshold_N, rcond=cfg.rcond)
+        forces = ask(pipeline.router, f"{NS}/torque/query", tq_query, messages.TorqueForces)
+        assert isinstance(forces, messages.TorqueForces), forces
+        accepted, all_forces = infer_torque_contacts(want, np.asarray(js.tau_Nm), tq.chains, cfg)
+        assert forces.accepted == accepted.tolist()
+        assert np.array_equal(np.asarray(forces.forces_N).reshape(-1, 3), all_forces)
+
+
+def test_a_bad_query_gets_an_error_reply_naming_the_problem(pipeline: Pipeline,
+                                                            ketchup: Recorded) -> None:
+    X = np.eye(4).ravel().tolist()
+    bad_model = messages.ContactQuery(stamp_ns=1, hand_model="graspstate_hand",
+                                      object_model="no_such_object", X_PO=X,
+                                      q_rad=[0.0] * 16, max_distance_m=0.01)
+    text = ask(pipeline.router, f"{NS}/kinematics/query", bad_model, messages.ContactSet)
+    assert isinstance(text, str) and "no_such_object" in text
+    wrong_q = messages.ContactQuery(stamp_ns=1, hand_model=ketchup.scene.hand_model,
+                                    object_model="ketchup", X_PO=X, q_rad=[0.0] * 3,
+                                    max_distance_m=0.01)
+    text = ask(pipeline.router, f"{NS}/kinematics/query", wrong_q, messages.ContactSet)
+    assert isinstance(text, str) and "q_rad" in text
+    for r in pipeline.router.get(f"{NS}/torque/query", payload=b"\x93garbage", timeout=10.0):
+        assert r.err is not None and "TorqueQuery" in r.err.payload.to_string()
+    assert pipeline.procs["kinematics"].running() and pipeline.procs["torque"].running()
+
+
+# ------------------------------------------------------------------------------------- fusion
+
+def _feed_joint_states(pipeline: Pipeline, ketchup: Recorded, node: str,
+                       jss: list[messages.JointState], with_images: bool = False,
+                       scene: messages.SceneInit | None = None) -> None:
+    """Publish the scene and the joint states in lockstep with ``node``'s progress (and the
+    images, each before the first joint state after it)."""
+    key = f"{NS}/hand/joint_state"
+    progress = Collector(pipeline.router, f"{NS}/progress/{node}", messages.Progress)
+    pubs = {k: transport.declare_publisher(pipeline.router, f"{NS}/{k}", block=True)
+            for k in ("scene/init", "hand/joint_state", "camera/image", "camera/info")}
+    time.sleep(0.3)  # publishers matched
+    pubs["scene/init"].put(messages.encode(scene or ketchup.scene))
+    progress.wait(lambda items: bool(items))  # the scene handled: the counts before this feed
+    base = progress.items[-1].handled.get(key, 0)  # type: ignore[attr-defined]
+    images = list(ketchup.images) if with_images else []
+    for i, js in enumerate(jss):
+        while images and images[0][1].stamp_ns <= js.stamp_ns:
+            k, msg = images.pop(0)
+            pubs[k.removeprefix(f"{NS}/")].put(messages.encode(msg))
+        pubs["hand/joint_state"].put(messages.encode(js))
+        progress.wait(lambda items, n=base + i + 1: items[-1].handled.get(key, 0) >= n)
+    progress.close()
+    for p in pubs.values():
+        p.undeclare()
+
+
+def test_fusion_over_zenoh_equals_the_in_process_estimator(pipeline: Pipeline,
+                                                           ketchup: Recorded) -> None:
+    jss = ketchup.joint_states[:300]
+    estimates = Collector(pipeline.router, f"{NS}/fusion/estimate", messages.GraspEstimate)
+    _feed_joint_states(pipeline, ketchup, "fusion", jss)
+    estimates.wait(lambda items: len([e for e in items if e.mode == "joints+torque"]) >= len(jss))
+    got = [e for e in estimates.items if e.mode == "joints+torque"]
+    estimates.close()
+    hand, obj = load_models(ketchup.scene)
+    ekf = GraspEKF(hand, obj, ketchup.scene, "joints+torque")
+    want = [ekf.step(js) for js in jss]
+    assert [e.stamp_ns for e in got] == [js.stamp_ns for js in jss]
+    for g, w in zip(got, want, strict=True):
+        assert w is not None
+        assert g.X_PO == w.X_PO and g.pose_covariance == w.pose_covariance  # bit for bit
+        assert g.contacts == w.contacts and g.flags == w.flags
+
+
+def test_fusion_rejects_bad_and_out_of_order_input_and_keeps_its_estimate(
+        pipeline: Pipeline, ketchup: Recorded) -> None:
+    jss = ketchup.joint_states[:40]
+    # a SceneInit with a new stamp starts a new run (the module's other tests fed this node)
+    rerun = msgspec.structs.replace(ketchup.scene, stamp_ns=ketchup.scene.stamp_ns + 1)
+    _feed_joint_states(pipeline, ketchup, "fusion", jss, scene=rerun)
+    status = Collector(pipeline.router, f"{NS}/status/fusion", messages.ServiceStatus)
+    estimates = Collector(pipeline.router, f"{NS}/fusion/estimate", messages.GraspEstimate)
+    progress = Collector(pipeline.router, f"{NS}/progress/fusion", messages.Progress)
+    pub = transport.declare_publisher(pipeline.router, f"{NS}/hand/joint_state", block=True)
+    time.sleep(0.3)
+    pub.put(b"not msgpack")
+    pub.put(messages.encode(jss[10]))  # older than the newest one fused
+    nan = messages.encode(jss[-1])  # a valid message whose bytes are then broken: not decodable
+    pub.put(nan[:-3])
+    progress.wait(lambda items: len(items) >= 3)
+    status.wait(lambda items: any(s.rejected.get("bad_message", 0) >= 2
+                                  and s.rejected.get("out_of_order", 0) >= 1 for s in items),
+                timeout_s=5.0)
+    mine = lambda: [e for e in estimates.items if e.mode == "joints+torque"]  # noqa: E731
+    assert mine() == []  # nothing published for rejected input
+    follow = ketchup.joint_states[40]
+    pub.put(messages.encode(follow))
+    wait_until(mine, 30.0, "the estimate after the rejected input")
+    assert mine()[0].stamp_ns == follow.stamp_ns
+    for c in (status, estimates, progress):
+        c.close()
+    assert pipeline.procs["fusion"].running()
+
+
+def test_vision_and_fusion_fuse_tags_late_and_republish_corrected(pipeline: Pipeline,
+                                                                  ketchup: Recorded) -> None:
+    features = Collector(pipeline.router, f"{NS}/vision/features", messages.FeatureSet)
+    estimates = Collector(pipeline.router, f"{NS}/fusion/estimate", messages.GraspEstimate)
+    jss = ketchup.joint_states[:400]  # 2 s: 20 images
+    _feed_joint_states(pipeline, ketchup, "fusion-tag", jss, with_images=True)
+    n_images = sum(1 for k, _ in ketchup.images if k.endswith("camera/image")
+                   and _.stamp_ns <= jss[-1].stamp_ns)
+    wait_until(lambda: len(features.items) >= 1, 30.0, "feature sets", pipeline.procs["vision"])
+    time.sleep(1.0)  # the last images: AprilTag detection takes ~10 ms each
+    # in-process: the same tag features from the same images
+    hand, obj = load_models(ketchup.scene)
+    want = tag_feature_sets(KETCHUP, obj, 0, end_ns=jss[-1].stamp_ns).sets
+    got = [f for f in features.items if f.stamp_ns <= jss[-1].stamp_ns]
+    assert len(want) == len(got) > 0 and n_images >= len(got)
+    for g, w in zip(got, want, strict=True):
+        assert g.camera == "graspstate/camera"
+        assert (g.stamp_ns, g.pixels_px, g.points_O) == (w.features.stamp_ns,
+                                                         w.features.pixels_px, w.features.points_O)
+    tag = [e for e in estimates.items if e.mode == "joints+torque+apriltag"]
+    corrected = [e for e in tag if "corrected" in e.flags]
+    assert corrected, "late feature sets re-ran later joint states"
+    # the last estimate published for each stamp equals the in-process filter given every set
+    # at its capture time
+    last: dict[int, messages.GraspEstimate] = {}
+    for e in tag:
+        last[e.stamp_ns] = e
+    ekf = GraspEKF(hand, obj, ketchup.scene, "joints+torque+apriltag")
+    sets = list(want)
+    for js in jss:
+        ekf.step(js)
+        while sets and sets[0].features.stamp_ns <= js.stamp_ns:
+            s = sets.pop(0)
+            ekf.fuse_features(s.camera, s.features)
+    final = last[jss[-1].stamp_ns]
+    state = ekf.state
+    assert state is not None
+    assert np.allclose(final.X_PO.matrix(), state.X_PO, atol=1e-9)
+    estimates.close()
+    features.close()
+
+
+# ------------------------------------------------------------------------------ status, signals
+
+def test_status_counts_once_a_period_and_sigterm_exits_zero(pipeline: Pipeline,
+                                                            tmp_path: Path) -> None:
+    status = Collector(pipeline.router, f"{NS}/status/fusion-tag", messages.ServiceStatus)
+    status.wait(lambda items: len(items) >= 2, timeout_s=5.0)
+    s = status.items[-1]
+    assert (s.service, s.node, s.state) == ("fusion", "fusion-tag", "running")
+    assert s.pid == pipeline.procs["fusion-tag"].pid
+    status.close()
+    proc = GraspstateProcess(["service", "torque", "--node", "torque-2", "--connect",
+                              pipeline.endpoint], tmp_path, "torque2")
+    with proc:
+        wait_for_service(pipeline.router, "torque-2", proc)
+        assert proc.stop(sig=signal.SIGTERM) == 0, proc.logs()
+
+
+@pytest.mark.parametrize("argv, expected", [
+    (["fusion", "--estimator", "joints+magic"], "unknown mode 'joints+magic'"),
+    (["vision", "--sources", "apriltag,lidar"], "--sources 'apriltag,lidar'"),
+    (["kinematics", "--node", "a/b*"], "--node 'a/b*'"),
+])
+def test_bad_configuration_is_one_line_and_exit_2(argv: list[str], expected: str,
+                                                  tmp_path: Path) -> None:
+    with GraspstateProcess(["service", *argv], tmp_path) as proc:
+        assert proc.wait(30.0) == 2
+        err = proc.stderr().strip().splitlines()
+        assert len(err) == 1 and expected in err[0], proc.logs()
