@@ -103,8 +103,9 @@ def _serve(args: argparse.Namespace, shell: ServiceShell, mode: Mode, config: Ek
 
     keys = {name: shell.key(getattr(args, f"input_{name}"))
             for name in ("joint_state", "scene", "camera_info", "features")}
-    kinds: dict[str, type[messages.Message]] = {keys["joint_state"]: messages.JointState, keys["scene"]: messages.SceneInit,
-             keys["camera_info"]: messages.CameraInfo, keys["features"]: messages.FeatureSet}
+    kinds: dict[str, type[messages.Message]] = {
+        keys["joint_state"]: messages.JointState, keys["scene"]: messages.SceneInit,
+        keys["camera_info"]: messages.CameraInfo, keys["features"]: messages.FeatureSet}
     estimates = shell.publisher(args.output_estimate, block=True)
     shell.queryable(args.output_view, answer_view)
     for key in kinds:
