@@ -138,13 +138,14 @@ def test_kinematics_and_torque_answer_as_their_cores(pipeline: Pipeline, ketchup
                                       object_model=ketchup.scene.object_model,
                                       X_PO=X.ravel().tolist(), q_rad=q.tolist(),
                                       max_distance_m=0.01)
-        got = ask(pipeline.router, f"{NS}/kinematics/query", query, messages.ContactSet)
-        assert isinstance(got, messages.ContactSet), got
+        got = ask(pipeline.router, f"{NS}/kinematics/query", query, messages.CandidateSet)
+        assert isinstance(got, messages.CandidateSet), got
         want = kin.candidates(X, q, 0.01)
         assert got.stamp_ns == js.stamp_ns
-        assert got.contacts == want.to_messages(hand)  # float64 all the way: equal, not close
+        assert got.candidates == want.to_arrays(hand)  # float64 all the way: equal, not close
+        assert len(want) > 0
         tq_query = messages.TorqueQuery(
-            stamp_ns=js.stamp_ns, hand_model=ketchup.scene.hand_model, contacts=got.contacts,
+            stamp_ns=js.stamp_ns, hand_model=ketchup.scene.hand_model, candidates=got.candidates,
             tau_Nm=list(js.tau_Nm or []), friction_angle_rad=cfg.friction_angle_rad,
             force_threshold_N=cfg.force_threshold_N, rcond=cfg.rcond)
         forces = ask(pipeline.router, f"{NS}/torque/query", tq_query, messages.TorqueForces)
@@ -160,12 +161,12 @@ def test_a_bad_query_gets_an_error_reply_naming_the_problem(pipeline: Pipeline,
     bad_model = messages.ContactQuery(stamp_ns=1, hand_model="graspstate_hand",
                                       object_model="no_such_object", X_PO=X,
                                       q_rad=[0.0] * 16, max_distance_m=0.01)
-    text = ask(pipeline.router, f"{NS}/kinematics/query", bad_model, messages.ContactSet)
+    text = ask(pipeline.router, f"{NS}/kinematics/query", bad_model, messages.CandidateSet)
     assert isinstance(text, str) and "no_such_object" in text
     wrong_q = messages.ContactQuery(stamp_ns=1, hand_model=ketchup.scene.hand_model,
                                     object_model="ketchup", X_PO=X, q_rad=[0.0] * 3,
                                     max_distance_m=0.01)
-    text = ask(pipeline.router, f"{NS}/kinematics/query", wrong_q, messages.ContactSet)
+    text = ask(pipeline.router, f"{NS}/kinematics/query", wrong_q, messages.CandidateSet)
     assert isinstance(text, str) and "q_rad" in text
     for r in pipeline.router.get(f"{NS}/torque/query", payload=b"\x93garbage", timeout=10.0):
         assert r.err is not None and "TorqueQuery" in r.err.payload.to_string()

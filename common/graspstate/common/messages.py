@@ -437,10 +437,51 @@ def _pose_matrix(name: str, values: Sequence[float]) -> None:
 # Poses in queries are 4x4 matrices (16 floats, row-major), not quaternions, so that a query
 # carries the estimator's float64 state bit for bit and a remote answer equals the in-process one.
 
+class CandidateArrays(msgspec.Struct, forbid_unknown_fields=True):
+    """n contact candidates as flat row-major arrays (the compact form of :class:`Contact` that
+    queries carry): link names, piece indices, ``c_o_P``, ``c_f_P``, ``normal_P`` (n x 3, m and
+    unit), ``distance_m`` (n, m, negative = penetration), ``jacobian`` (n x 3 x nq, the link's
+    point Jacobian at ``c_f``, ``LOCAL_WORLD_ALIGNED``)."""
+
+    nq: int
+    links: list[str]
+    pieces: list[int]
+    c_o_P: list[float]
+    c_f_P: list[float]
+    normal_P: list[float]
+    distance_m: list[float]
+    jacobian: list[float]
+
+    def __post_init__(self) -> None:
+        n = len(self.links)
+        _int("nq", self.nq)
+        _length("pieces", self.pieces, n)
+        for name in ("c_o_P", "c_f_P", "normal_P"):
+            _length(name, getattr(self, name), 3 * n)
+            _finite(name, getattr(self, name))
+        _length("distance_m", self.distance_m, n)
+        _finite("distance_m", self.distance_m)
+        _length("jacobian", self.jacobian, 3 * n * self.nq)
+        _finite("jacobian", self.jacobian)
+        if n:
+            norms = np.linalg.norm(np.asarray(self.normal_P).reshape(n, 3), axis=1)
+            bad = np.flatnonzero(np.abs(norms - 1.0) > 1e-6)
+            if len(bad):
+                raise ValueError(f"field `normal_P` row {int(bad[0])} has norm "
+                                 f"{norms[bad[0]]:.9f}, expected a unit vector")
+
+
+class CandidateSet(Message, tag="CandidateSet"):
+    """Kinematics' answer to a :class:`ContactQuery`: the candidates at the queried state."""
+
+    candidates: CandidateArrays
+
+
 class ContactQuery(Message, tag="ContactQuery"):
     """Fusion asks kinematics for the contact candidates at a state: object pose ``X_PO`` in P
     (4x4 row-major), bias-corrected joints ``q_rad`` (hand order), the hand and object model ids
-    (as in :class:`SceneInit`) and the candidate distance bound (m). Reply: :class:`ContactSet`."""
+    (as in :class:`SceneInit`) and the candidate distance bound (m).
+    Reply: :class:`CandidateSet`."""
 
     hand_model: str
     object_model: str
@@ -465,7 +506,7 @@ class TorqueQuery(Message, tag="TorqueQuery"):
     Reply: :class:`TorqueForces`."""
 
     hand_model: str
-    contacts: list[Contact]
+    candidates: CandidateArrays
     tau_Nm: list[float]
     friction_angle_rad: float
     force_threshold_N: float
@@ -476,12 +517,11 @@ class TorqueQuery(Message, tag="TorqueQuery"):
 
     def check(self) -> None:
         _finite("tau_Nm", self.tau_Nm)
-        for name in ("friction_angle_rad", "force_threshold_N", "rcond"):
+        for name in ("friction_angle_rad", "force_threshold_N", "rcond", "touch_distance_m"):
             _finite(name, [getattr(self, name)])
-        for i, c in enumerate(self.contacts):
-            if len(c.jacobian) != 3 * len(self.tau_Nm):
-                raise ValueError(f"field `contacts`[{i}].`jacobian` has {len(c.jacobian)} "
-                                 f"elements, expected 3 x {len(self.tau_Nm)} joints")
+        if self.candidates.nq != len(self.tau_Nm):
+            raise ValueError(f"field `candidates`.`nq` is {self.candidates.nq}, but `tau_Nm` has "
+                             f"{len(self.tau_Nm)} joints")
 
 
 class TorqueForces(Message, tag="TorqueForces"):
@@ -562,8 +602,8 @@ class ServiceStatus(Message, tag="ServiceStatus"):
 
 MESSAGE_TYPES: tuple[type[Message], ...] = (
     JointState, Image, CameraInfo, ContactSet, TorqueContacts, FeatureSet, GraspEstimate,
-    GroundTruth, RunTruth, SceneInit, ContactQuery, TorqueQuery, TorqueForces, ViewQuery,
-    EstimateView, Progress, ServiceStatus,
+    GroundTruth, RunTruth, SceneInit, ContactQuery, CandidateSet, TorqueQuery, TorqueForces,
+    ViewQuery, EstimateView, Progress, ServiceStatus,
 )
 
 # Key (below the namespace) -> message type on it. One type per key.
@@ -586,7 +626,7 @@ NODE_KEYS: dict[str, type[Message]] = {
 
 # Queryables below the namespace: suffix -> (request payload, reply payload).
 QUERIES: dict[str, tuple[type[Message], type[Message]]] = {
-    "kinematics/query": (ContactQuery, ContactSet),
+    "kinematics/query": (ContactQuery, CandidateSet),
     "torque/query": (TorqueQuery, TorqueForces),
     "fusion/view": (ViewQuery, EstimateView),
 }
@@ -666,6 +706,9 @@ def example(kind: type[M], stamp_ns: int = 1_000_000_000, seq: int = 0) -> M:
         normal_P=[0.0, 0.0, 1.0], distance_m=0.001, jacobian=[0.1] * 6, force_N=[0.0, 0.0, 2.0],
     )
     names = ["j0", "j1"]
+    arrays = CandidateArrays(nq=2, links=[contact.link], pieces=[contact.piece],
+                             c_o_P=contact.c_o_P, c_f_P=contact.c_f_P, normal_P=contact.normal_P,
+                             distance_m=[contact.distance_m], jacobian=contact.jacobian)
     fields: dict[str, dict[str, Any]] = {
         "JointState": {"names": names, "q_rad": [0.1, -0.2], "tau_Nm": [0.01, 0.02]},
         "Image": {"width": 4, "height": 2, "encoding": "rgb8", "data": bytes(range(24))},
@@ -704,8 +747,9 @@ def example(kind: type[M], stamp_ns: int = 1_000_000_000, seq: int = 0) -> M:
             "hand_model": "graspstate_hand", "object_model": "ketchup",
             "X_PO": pose.matrix().ravel().tolist(), "q_rad": [0.1, -0.2], "max_distance_m": 0.01,
         },
+        "CandidateSet": {"candidates": arrays},
         "TorqueQuery": {
-            "hand_model": "graspstate_hand", "contacts": [contact], "tau_Nm": [0.01, 0.02],
+            "hand_model": "graspstate_hand", "candidates": arrays, "tau_Nm": [0.01, 0.02],
             "friction_angle_rad": 0.785, "force_threshold_N": 5.0, "rcond": 1e-3,
         },
         "TorqueForces": {"accepted": [True], "forces_N": [0.0, 0.0, 2.0]},

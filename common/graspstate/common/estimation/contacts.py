@@ -194,6 +194,33 @@ class ContactCandidates:
             np.array([c.jacobian for c in contacts]).reshape(n, 3, nq),
         )
 
+    def to_arrays(self, hand: HandModel) -> messages.CandidateArrays:
+        """The compact message form (every float64 carried exactly)."""
+        return messages.CandidateArrays(
+            nq=self.nq, links=[hand.links[int(i)].name for i in self.link_index],
+            pieces=self.piece_index.tolist(), c_o_P=self.c_o_P.ravel().tolist(),
+            c_f_P=self.c_f_P.ravel().tolist(), normal_P=self.normal_P.ravel().tolist(),
+            distance_m=self.distance_m.tolist(), jacobian=self.J.ravel().tolist())
+
+    @classmethod
+    def from_arrays(cls, arrays: messages.CandidateArrays, hand: HandModel) -> ContactCandidates:
+        """The inverse of :meth:`to_arrays`; ``ValueError`` for an unknown link or an ``nq``
+        that is not the hand's."""
+        if arrays.nq != hand.nq:
+            raise ValueError(f"candidates for {arrays.nq} joints, the hand has {hand.nq}")
+        n = len(arrays.links)
+        try:
+            links = [hand.link_index(name) for name in arrays.links]
+        except KeyError as exc:
+            raise ValueError(str(exc)) from None
+        return cls._trusted(
+            np.array(links, dtype=np.int64), np.array(arrays.pieces, dtype=np.int64),
+            np.array(arrays.c_o_P, dtype=np.float64).reshape(n, 3),
+            np.array(arrays.c_f_P, dtype=np.float64).reshape(n, 3),
+            np.array(arrays.normal_P, dtype=np.float64).reshape(n, 3),
+            np.array(arrays.distance_m, dtype=np.float64),
+            np.array(arrays.jacobian, dtype=np.float64).reshape(n, 3, hand.nq))
+
 
 _FIELD_DTYPES: tuple[tuple[str, type], ...] = tuple(
     (f.name, np.int64 if f.name.endswith("_index") else np.float64)

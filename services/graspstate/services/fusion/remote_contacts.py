@@ -22,12 +22,14 @@ from graspstate.common import messages
 from graspstate.common.estimation.contact_source import ContactSourceError
 from graspstate.common.estimation.contacts import ContactCandidates
 from graspstate.common.estimation.torque import TorqueConfig
+from graspstate.common.log import get_logger
 from graspstate.common.messages import SceneInit
 from graspstate.common.models.hand import HandModel
 from graspstate.common.models.objects import ObjectModel
 
 F64 = NDArray[np.float64]
 B = NDArray[np.bool_]
+log = get_logger("fusion.contacts")
 
 
 class Queriers:
@@ -57,8 +59,15 @@ class Queriers:
                                  "running and connected?)")
 
     def factory(self) -> Callable[[HandModel, ObjectModel, SceneInit], RemoteContacts]:
-        """A :data:`~graspstate.services.fusion.core.ContactsFactory` for these queriers."""
-        return lambda hand, _obj, scene: RemoteContacts(self, hand, scene)
+        """A :data:`~graspstate.services.fusion.core.ContactsFactory` for these queriers; each
+        source is primed (:meth:`RemoteContacts.prime`) when its run starts."""
+
+        def make(hand: HandModel, _obj: ObjectModel, scene: SceneInit) -> RemoteContacts:
+            source = RemoteContacts(self, hand, scene)
+            source.prime()
+            return source
+
+        return make
 
 
 class RemoteContacts:
@@ -69,15 +78,26 @@ class RemoteContacts:
         self._seq = 0
         self.stamp_ns = 0  # the stamp the queries carry (the service sets the step's)
 
+    def prime(self) -> None:
+        """One query of each kind at the initial estimate, before the first joint state: the
+        services load the run's models now, not during the first fusion step. A failure is
+        logged, not raised (the steps will say it again)."""
+        try:
+            X = self.scene.X_PO_init.matrix()
+            cands = self.candidates(X, np.zeros(self.hand.nq), 0.01)
+            self.torque_contacts(cands, np.zeros(self.hand.nq), TorqueConfig())
+        except ContactSourceError as exc:
+            log.warning("priming the contact services failed: %s", exc)
+
     def candidates(self, X_PO: F64, q_rad: F64, max_distance_m: float) -> ContactCandidates:
         self._seq += 1
         query = messages.ContactQuery(
             stamp_ns=self.stamp_ns, seq=self._seq, hand_model=self.scene.hand_model,
             object_model=self.scene.object_model, X_PO=np.asarray(X_PO).ravel().tolist(),
             q_rad=np.asarray(q_rad).tolist(), max_distance_m=float(max_distance_m))
-        reply = self.queriers.ask(False, query, messages.ContactSet)
+        reply = self.queriers.ask(False, query, messages.CandidateSet)
         try:
-            return ContactCandidates.from_messages(reply.contacts, self.hand)
+            return ContactCandidates.from_arrays(reply.candidates, self.hand)
         except ValueError as exc:
             raise ContactSourceError(f"{self.queriers.kinematics_key}: reply does not fit the "
                                      f"hand: {exc}") from None
@@ -87,7 +107,7 @@ class RemoteContacts:
         self._seq += 1
         query = messages.TorqueQuery(
             stamp_ns=self.stamp_ns, seq=self._seq, hand_model=self.scene.hand_model,
-            contacts=cands.to_messages(self.hand), tau_Nm=np.asarray(tau_Nm).tolist(),
+            candidates=cands.to_arrays(self.hand), tau_Nm=np.asarray(tau_Nm).tolist(),
             friction_angle_rad=config.friction_angle_rad,
             force_threshold_N=config.force_threshold_N, rcond=config.rcond,
             nearest_per_chain=config.nearest_per_chain, touch_distance_m=config.touch_distance_m,

@@ -83,10 +83,10 @@ class KinematicsAnswers:
             self._cores[key] = KinematicsCore(hand, obj)
         return self._cores[key]
 
-    def answer(self, query: messages.ContactQuery) -> messages.ContactSet:
+    def answer(self, query: messages.ContactQuery) -> messages.CandidateSet:
         """The candidates the query asks for, stamped and numbered like it."""
         core = self.core(query.hand_model, query.object_model)
         cands = core.candidates(np.asarray(query.X_PO).reshape(4, 4), query.q_rad,
                                 query.max_distance_m)
-        return messages.ContactSet(stamp_ns=query.stamp_ns, seq=query.seq,
-                                   contacts=cands.to_messages(core.hand), nq=core.hand.nq)
+        return messages.CandidateSet(stamp_ns=query.stamp_ns, seq=query.seq,
+                                     candidates=cands.to_arrays(core.hand))

@@ -103,7 +103,7 @@ class TorqueAnswers:
         if len(query.tau_Nm) != hand.nq:
             raise ValueError(f"tau_Nm has {len(query.tau_Nm)} values, hand {query.hand_model!r} "
                              f"has {hand.nq} joints")
-        cands = ContactCandidates.from_messages(query.contacts, hand)
+        cands = ContactCandidates.from_arrays(query.candidates, hand)
         config = TorqueConfig(friction_angle_rad=query.friction_angle_rad,
                               force_threshold_N=query.force_threshold_N, rcond=query.rcond,
                               nearest_per_chain=query.nearest_per_chain,
