@@ -39,6 +39,11 @@ SERVICES: dict[str, str] = {
     "player": "publish an MCAP recording onto Zenoh with its original timing",
     "recorder": "record every key under the namespace to MCAP",
     "foxglove": "serve the pipeline's messages to Foxglove (WebSocket, Foxglove schemas)",
+    "kinematics": "answer contact queries: GJK/EPA candidates at a state (pinocchio, coal)",
+    "torque": "answer torque queries: which candidates the joint torques make contacts",
+    "fusion": "the EKF: an estimate at every joint state, late features fused by rollback",
+    "vision": "feature sets from camera images: AprilTag corners, extracted contour features",
+    "sim": "a simulated run, live: driver-like messages paced in real time, truth beside",
 }
 
 
