@@ -10,9 +10,10 @@ from __future__ import annotations
 import signal
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Generic, TypeVar
 
 import msgspec
 import numpy as np
@@ -33,6 +34,7 @@ from tests.helpers import GraspstateProcess, endpoint, free_port, wait_for_servi
 REPO = Path(__file__).resolve().parents[2]
 KETCHUP = REPO / "recordings" / "ketchup.mcap"
 NS = "graspstate"
+M = TypeVar("M", bound=messages.Message)
 NODES = {  # node id -> argv after `service`
     "kinematics": ["kinematics"],
     "torque": ["torque"],
@@ -85,16 +87,17 @@ def ketchup() -> Recorded:
         jss = [r.message for r in reader.messages(keys=["graspstate/hand/joint_state"],
                                                   end_ns=end)]
         cams = [(r.key, r.message) for r in reader.messages(
-            keys=["graspstate/camera/image", "graspstate/camera/info"], end_ns=end)]
+            keys=["graspstate/camera/image", "graspstate/camera/info"], end_ns=end)
+            if r.message is not None]
     assert isinstance(scene, messages.SceneInit)
     return Recorded(scene, [m for m in jss if isinstance(m, messages.JointState)], cams)
 
 
-class Collector:
+class Collector(Generic[M]):
     """Decoded samples of one key, and a condition to wait on."""
 
-    def __init__(self, session: zenoh.Session, key: str, kind: type[messages.Message]) -> None:
-        self.items: list[messages.Message] = []
+    def __init__(self, session: zenoh.Session, key: str, kind: type[M]) -> None:
+        self.items: list[M] = []
         self.cond = threading.Condition()
 
         def on_sample(sample: zenoh.Sample) -> None:
@@ -105,7 +108,7 @@ class Collector:
 
         self.sub = session.declare_subscriber(key, on_sample)
 
-    def wait(self, predicate, timeout_s: float = 30.0) -> None:  # type: ignore[no-untyped-def]
+    def wait(self, predicate: Callable[[list[M]], bool], timeout_s: float = 30.0) -> None:
         with self.cond:
             assert self.cond.wait_for(lambda: predicate(self.items), timeout_s), (
                 f"timed out with {len(self.items)} samples")
@@ -187,14 +190,15 @@ def _feed_joint_states(pipeline: Pipeline, ketchup: Recorded, node: str,
     time.sleep(0.3)  # publishers matched
     pubs["scene/init"].put(messages.encode(scene or ketchup.scene))
     progress.wait(lambda items: bool(items))  # the scene handled: the counts before this feed
-    base = progress.items[-1].handled.get(key, 0)  # type: ignore[attr-defined]
+    base = progress.items[-1].handled.get(key, 0)
     images = list(ketchup.images) if with_images else []
     for i, js in enumerate(jss):
         while images and images[0][1].stamp_ns <= js.stamp_ns:
             k, msg = images.pop(0)
             pubs[k.removeprefix(f"{NS}/")].put(messages.encode(msg))
         pubs["hand/joint_state"].put(messages.encode(js))
-        progress.wait(lambda items, n=base + i + 1: items[-1].handled.get(key, 0) >= n)
+        n = base + i + 1
+        progress.wait(lambda items, n=n: items[-1].handled.get(key, 0) >= n)  # type: ignore[misc]
     progress.close()
     for p in pubs.values():
         p.undeclare()
@@ -209,7 +213,7 @@ def test_fusion_over_zenoh_equals_the_in_process_estimator(pipeline: Pipeline,
     got = [e for e in estimates.items if e.mode == "joints+torque"]
     estimates.close()
     hand, obj = load_models(ketchup.scene)
-    ekf = GraspEKF(hand, obj, ketchup.scene, "joints+torque")
+    ekf = GraspEKF(hand, obj, ketchup.scene, "joints+torque", contact_messages="fused")
     want = [ekf.step(js) for js in jss]
     assert [e.stamp_ns for e in got] == [js.stamp_ns for js in jss]
     for g, w in zip(got, want, strict=True):
@@ -254,8 +258,8 @@ def test_vision_and_fusion_fuse_tags_late_and_republish_corrected(pipeline: Pipe
     estimates = Collector(pipeline.router, f"{NS}/fusion/estimate", messages.GraspEstimate)
     jss = ketchup.joint_states[:400]  # 2 s: 20 images
     _feed_joint_states(pipeline, ketchup, "fusion-tag", jss, with_images=True)
-    n_images = sum(1 for k, _ in ketchup.images if k.endswith("camera/image")
-                   and _.stamp_ns <= jss[-1].stamp_ns)
+    n_images = len([k for k, m in ketchup.images if k.endswith("camera/image")
+                    and m.stamp_ns <= jss[-1].stamp_ns])
     wait_until(lambda: len(features.items) >= 1, 30.0, "feature sets", pipeline.procs["vision"])
     time.sleep(1.0)  # the last images: AprilTag detection takes ~10 ms each
     # in-process: the same tag features from the same images

@@ -9,8 +9,11 @@ A service's core is plain Python over numpy arrays; this module gives it a proce
 - counters (:class:`Counters`): inputs per key, outputs per key, rejected inputs per reason,
   handling latency (receipt to output), published once a second as a
   :class:`~graspstate.common.messages.ServiceStatus` on ``NS/status/<node>``;
-- progress: after each handled input, a :class:`~graspstate.common.messages.Progress` on
-  ``NS/progress/<node>`` (the player paces a replay on it, see ``graspstate.services.player``);
+- progress: after every 16 handled inputs and whenever the input queue runs dry (and with every
+  status, for a pacer that came later), a
+  :class:`~graspstate.common.messages.Progress` on ``NS/progress/<node>``: the inputs handled
+  per key, every subscribed key listed from the start (the player paces a replay on it, see
+  ``graspstate.services.player``);
 - the liveliness token ``NS/health/<node>``, declared last (after every subscriber, queryable and
   publisher), and SIGINT/SIGTERM handling: the loop ends, the session closes, exit 0.
 
@@ -44,6 +47,7 @@ from graspstate.common import messages, transport
 from graspstate.common.log import get_logger
 
 log = get_logger("shell")
+PROGRESS_EVERY = 16  # inputs handled between two Progress reports while inputs keep coming
 
 
 class ShellError(RuntimeError):
@@ -152,6 +156,9 @@ class ServiceShell:
         self.state = "starting"
         self._queue: queue.SimpleQueue[Input] = queue.SimpleQueue()
         self._handled: Counter[str] = Counter()
+        self._last_stamp = 0
+        self._unreported = 0
+        self._progress_lock = threading.Lock()
         self._declared: list[object] = []
         self._session: zenoh.Session | None = None
         self._started = time.monotonic()
@@ -207,6 +214,7 @@ class ServiceShell:
                 self._queue.put(Input(key, sample.payload.to_bytes(), t))
 
         self._declared.append(self.session.declare_subscriber(full, on_sample))
+        self._handled.setdefault(full, 0)  # reported from the start: a pacer knows the key
 
     def queryable(self, suffix: str, answer: Callable[[bytes], bytes]) -> None:
         """Answer queries on ``NS/suffix``: ``answer(request payload) -> reply payload``, run on
@@ -262,9 +270,19 @@ class ServiceShell:
             self.counters.reject(rejected)
         else:
             self.counters.latency(time.perf_counter() - item.t_recv)
-        self._handled[item.key] += 1
+        with self._progress_lock:
+            self._handled[item.key] += 1
+            self._last_stamp = max(0, int(stamp_ns))
+            self._unreported += 1
+            # Every PROGRESS_EVERY inputs, and whenever the queue runs dry (so the last count
+            # always goes out at once): a pacer needs no more, and a report costs ~20 us.
+            if self._unreported >= PROGRESS_EVERY or self._queue.empty():
+                self._publish_progress()
+
+    def _publish_progress(self) -> None:
+        self._unreported = 0
         self._progress_pub.put(messages.encode(messages.Progress(
-            stamp_ns=max(0, int(stamp_ns)), node=self.node, handled=dict(self._handled))))
+            stamp_ns=self._last_stamp, node=self.node, handled=dict(self._handled))))
 
     def publish(self, pub: zenoh.Publisher, msg: messages.Message) -> None:
         pub.put(messages.encode(msg))
@@ -283,6 +301,8 @@ class ServiceShell:
         while not stop.wait(self.status_period_s):
             try:
                 self._publish_status()
+                with self._progress_lock:  # for a pacer that subscribed after the last input
+                    self._publish_progress()
             except zenoh.ZError:  # the session is closing
                 return
 
@@ -301,6 +321,8 @@ class _Serving:
         s.state = "running"
         self._token = transport.declare_health(s.session, s.namespace, s.node)
         s._publish_status()
+        with s._progress_lock:
+            s._publish_progress()  # the keys it consumes, all at 0
         self._thread.start()
         log.info("%s (%s) running on %s", s.node, s.service, s.host)
 

@@ -73,7 +73,7 @@ import dataclasses
 import enum
 from collections import deque
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -241,7 +241,8 @@ class GraspEKF:
     """
 
     def __init__(self, hand: HandModel, obj: ObjectModel, scene_init: SceneInit, mode: Mode | str,
-                 config: EkfConfig | None = None, *, contact_messages: bool = True,
+                 config: EkfConfig | None = None, *,
+                 contact_messages: bool | Literal["fused"] = True,
                  contacts: ContactSource | None = None) -> None:
         self.mode = Mode.parse(mode) if isinstance(mode, str) else mode
         if self.mode is Mode.VISION_PNP:
@@ -249,7 +250,9 @@ class GraspEKF:
                              "graspstate.common.vision.pnp.PnpBaseline")
         self.hand, self.obj, self.scene = hand, obj, scene_init
         self.config = config or EkfConfig()
-        self.contact_messages = contact_messages  # False: estimates without contacts (faster)
+        # Contacts in the estimates: True every estimate, "fused" only those of fusion steps (a
+        # predicted estimate repeats the last step's contacts), False none (faster).
+        self.contact_messages = contact_messages
         self.contacts: ContactSource = contacts or LocalContacts(hand, obj)
         self._names = list(hand.joint_names)
         # The finger of each link (-1: palm/trunk), for the torque stage and the prediction.
@@ -608,7 +611,8 @@ class GraspEKF:
         st = self._state
         assert st is not None
         contacts = []
-        if used is not None and self.contact_messages and len(used.distance_m):
+        if (used is not None and self.contact_messages and len(used.distance_m)
+                and not (self.contact_messages == "fused" and "predicted" in flags)):
             contacts = used.to_messages(self.hand, forces)
         self._seq += 1
         health = self.health.report(stamp_ns)

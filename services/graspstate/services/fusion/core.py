@@ -5,8 +5,10 @@ No Zenoh here (the service wraps it). What the core adds to
 
 - **runs**: a :class:`~graspstate.common.messages.SceneInit` starts a run (models loaded by the
   ids it names, the estimator reset); the same SceneInit again (same stamp and content, e.g. a
-  driver re-sending it for late joiners) changes nothing. Joint states before any SceneInit are
-  rejected (``no_scene``).
+  driver re-sending it for late joiners) changes nothing. Joint states while there is no run
+  are kept (the last ``max_early``): those stamped at or after the next SceneInit's stamp are
+  its run's first (a sample of one key may overtake one of another); the oldest beyond that are
+  dropped and counted (``no_scene``).
 - **cameras**: the CameraInfo of each camera over the last ``history_s``; a feature set is fused
   with its camera's info at or before the set's stamp (the camera may move in P).
 - **feature sets ahead of the joints**: a set stamped after the newest joint state (the vision
@@ -25,6 +27,7 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Literal
 
 import msgspec
 
@@ -68,18 +71,23 @@ class _Run:
 
 class FusionCore:
     """The estimator of ``mode`` with ``config``; ``contacts(hand, obj, scene)`` makes the
-    contact source of each run (None: computed in this process)."""
+    contact source of each run (None: computed in this process); ``contact_messages``: which
+    estimates list their contacts (:class:`GraspEKF`; default those of fusion steps)."""
 
     def __init__(self, mode: Mode | str, config: EkfConfig | None = None,
                  contacts: ContactsFactory | None = None, *, pending_s: float = 1.0,
-                 max_pending: int = 64) -> None:
+                 max_pending: int = 64,
+                 contact_messages: bool | Literal["fused"] = "fused") -> None:
         self.mode = Mode.parse(mode) if isinstance(mode, str) else mode
         self.config = config or EkfConfig()
         self._contacts = contacts
         self.pending_s, self.max_pending = pending_s, max_pending
+        self.contact_messages = contact_messages
         self.run: _Run | None = None
         self._cameras: dict[str, deque[CameraInfo]] = {}
         self._pending: list[FeatureSet] = []
+        self.max_early = 400  # joint states kept while there is no run (2 s at 200 Hz)
+        self._early: deque[JointState] = deque(maxlen=self.max_early)
         self.runs = 0
 
     # --- inputs -----------------------------------------------------------------------------
@@ -100,18 +108,28 @@ class FusionCore:
             filt = PnpBaseline(scene, hand.nq)
         else:
             source = None if self._contacts is None else self._contacts(hand, obj, scene)
-            filt = GraspEKF(hand, obj, scene, self.mode, self.config, contacts=source)
+            filt = GraspEKF(hand, obj, scene, self.mode, self.config, contacts=source,
+                            contact_messages=self.contact_messages)
         self.run = _Run(scene, hand, obj, filt)
         self._cameras.clear()
         self._pending.clear()
         self.runs += 1
-        return Handled()
+        early, self._early = [js for js in self._early if js.stamp_ns >= scene.stamp_ns], deque(
+            maxlen=self.max_early)
+        out = Handled()
+        for js in early:  # joint states of this run that came before its SceneInit
+            out.estimates += self.on_joint_state(js).estimates
+        return out
 
     def on_joint_state(self, js: JointState) -> Handled:
         """Step the filter; the estimate at ``js``'s stamp, then what waiting sets gave."""
         run = self.run
         if run is None:
-            return Handled(rejected="no_scene")
+            # Before any SceneInit (or its message overtook by one of another key): kept for the
+            # run that starts at or before its stamp, the oldest dropped (and counted) first.
+            dropped = len(self._early) == self._early.maxlen
+            self._early.append(js)
+            return Handled(rejected="no_scene" if dropped else None)
         before = run.filter.stats
         dup, ooo, names = before.duplicate, before.out_of_order, before.bad_names
         est = run.filter.step(js)

@@ -59,6 +59,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--query-timeout", type=float, default=2.0, metavar="S",
                         help="how long a contact query may take before the step is rejected "
                              "(default: %(default)s s)")
+    parser.add_argument("--estimate-contacts", choices=("fused", "every", "none"),
+                        default="fused",
+                        help="which estimates list their contacts: those of fusion steps "
+                             "(default), every one (a predicted estimate repeats the last "
+                             "step's), or none")
     add_key_arguments(parser, INPUTS, OUTPUTS)
 
 
@@ -93,7 +98,8 @@ def _serve(args: argparse.Namespace, shell: ServiceShell, mode: Mode, config: Ek
     if args.contacts == "remote":
         factory = Queriers(shell.session, shell.key(args.input_kinematics),
                            shell.key(args.input_torque), timeout_s=args.query_timeout).factory()
-    core = FusionCore(mode, config, factory)
+    contacts = {"fused": "fused", "every": True, "none": False}[args.estimate_contacts]
+    core = FusionCore(mode, config, factory, contact_messages=contacts)  # type: ignore[arg-type]
     lock = threading.Lock()  # the view queryable reads the history on a Zenoh thread
 
     def answer_view(payload: bytes) -> bytes:
@@ -108,6 +114,9 @@ def _serve(args: argparse.Namespace, shell: ServiceShell, mode: Mode, config: Ek
         keys["camera_info"]: messages.CameraInfo, keys["features"]: messages.FeatureSet}
     estimates = shell.publisher(args.output_estimate, block=True)
     shell.queryable(args.output_view, answer_view)
+    if not mode.uses_vision:  # no camera input: nothing to subscribe to, nothing to count
+        kinds = {k: v for k, v in kinds.items()
+                 if v not in (messages.CameraInfo, messages.FeatureSet)}
     for key in kinds:
         shell.subscribe(key)
     warn = _Throttled()
@@ -127,7 +136,9 @@ def _serve(args: argparse.Namespace, shell: ServiceShell, mode: Mode, config: Ek
             warn.warn("contacts_unavailable", f"step at {stamp} ns not fused: {exc}")
         for est in handled.estimates:
             shell.publish(estimates, est)
-        if handled.rejected is not None:
+        if handled.rejected == "source_not_fused":  # another source's sets on the same key
+            log.debug("%s at %d ns: %s", item.key, stamp, handled.rejected)
+        elif handled.rejected is not None:
             warn.warn(handled.rejected, f"{item.key} at {stamp} ns rejected: {handled.rejected}")
         shell.handled(item, stamp, rejected=handled.rejected)
     return 0

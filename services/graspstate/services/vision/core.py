@@ -24,6 +24,7 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
+from graspstate.common.log import get_logger
 from graspstate.common.messages import CameraInfo, FeatureSet, Image, SceneInit
 from graspstate.common.models.registry import hand_named, object_named
 from graspstate.common.vision.camera import PinholeCamera
@@ -32,6 +33,7 @@ from graspstate.common.vision.recorded_features import ContourFeatureSource, Tim
 from graspstate.common.vision.tag_features import TagFeatureConfig, TagFeatureExtractor
 
 F64 = NDArray[np.float64]
+log = get_logger("vision.core")
 ViewFn = Callable[[int], "tuple[F64, F64] | None"]
 SOURCES = ("apriltag", "extracted")
 
@@ -69,6 +71,8 @@ class VisionCore:
         self._tags: TagFeatureExtractor | None = None
         self._contours: ContourFeatureSource | None = None
         self._infos: dict[str, deque[CameraInfo]] = {}
+        self.max_waiting = 30
+        self._waiting: deque[tuple[str, Image]] = deque(maxlen=self.max_waiting)
         self._seq = 0
 
     def close(self) -> None:
@@ -96,15 +100,30 @@ class VisionCore:
             self._contours = ContourFeatureSource(hand, obj)
         self.scene = scene
         self._infos.clear()
+        self._waiting = deque(((c, im) for c, im in self._waiting
+                               if im.stamp_ns >= scene.stamp_ns), maxlen=self.max_waiting)
         return None
 
-    def on_camera_info(self, camera_id: str, info: CameraInfo) -> None:
+    def on_camera_info(self, camera_id: str, info: CameraInfo) -> list[FeatureSet]:
+        """Keep ``info``; the sets of the images that were waiting for it."""
         infos = self._infos.setdefault(camera_id, deque())
         if infos and info.stamp_ns <= infos[-1].stamp_ns:
-            return
+            return []
         infos.append(info)
         while len(infos) > 1 and infos[1].stamp_ns <= info.stamp_ns - self.history_s * 1e9:
             infos.popleft()
+        return self.retry()
+
+    def retry(self) -> list[FeatureSet]:
+        """Process the waiting images that can be processed now (oldest first)."""
+        out: list[FeatureSet] = []
+        waiting, self._waiting = list(self._waiting), deque(maxlen=self.max_waiting)
+        for camera_id, image in waiting:
+            sets, reason = self.on_image(camera_id, image)
+            out += sets
+            if reason is not None:
+                log.debug("image %d of %s: %s", image.stamp_ns, camera_id, reason)
+        return out
 
     def camera(self, camera_id: str, stamp_ns: int) -> PinholeCamera | None:
         """The camera as its latest info at or before ``stamp_ns`` describes it."""
@@ -115,12 +134,17 @@ class VisionCore:
         return None if best is None else PinholeCamera.from_info(camera_id, best)
 
     def on_image(self, camera_id: str, image: Image) -> tuple[list[FeatureSet], str | None]:
-        """The feature sets of ``image`` and, if it could not be used, why."""
-        if self.scene is None:
-            return [], "no_scene"
-        camera = self.camera(camera_id, image.stamp_ns)
+        """The feature sets of ``image`` and, if it could not be used, why. An image that comes
+        before its run's SceneInit or its camera's info (samples of different keys may arrive in
+        another order than they were sent) waits for them: up to ``max_waiting`` images, the
+        oldest dropped first (``no_scene``, ``no_camera_info``)."""
+        camera = None if self.scene is None else self.camera(camera_id, image.stamp_ns)
         if camera is None:
-            return [], "no_camera_info"
+            dropped = len(self._waiting) == self._waiting.maxlen
+            self._waiting.append((camera_id, image))
+            if dropped:
+                return [], "no_scene" if self.scene is None else "no_camera_info"
+            return [], None
         self._seq += 1
         out: list[FeatureSet] = []
         if self._tags is not None:

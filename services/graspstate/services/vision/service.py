@@ -97,11 +97,14 @@ def _serve(args: argparse.Namespace, shell: ServiceShell, sources: tuple[str, ..
                 elif item.key == info_key:
                     info = messages.decode(messages.CameraInfo, item.data)
                     stamp = info.stamp_ns
-                    core.on_camera_info(item.key.rsplit("/", 1)[0], info)
+                    for fs in core.on_camera_info(item.key.rsplit("/", 1)[0], info):
+                        shell.publish(features, fs)
                 else:
                     scene = messages.decode(messages.SceneInit, item.data)
                     stamp = scene.stamp_ns
                     rejected = core.on_scene(scene)
+                    for fs in core.retry():
+                        shell.publish(features, fs)
             except (messages.MessageError, ValueError) as exc:
                 rejected = "bad_message"
                 log.warning("%s: %s", item.key, exc)

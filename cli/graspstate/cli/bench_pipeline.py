@@ -1,0 +1,156 @@
+"""``graspstate bench`` over Zenoh: joint_state -> estimate latency through the pipeline processes.
+
+The bench process opens a Zenoh router on loopback and starts ``kinematics``, ``torque`` and
+``fusion`` (``joints+torque``, contacts asked of the other two) as their own processes, connected
+to it. It then publishes the joint states of a recording at a fixed rate on the wall clock, like a
+hand driver, and takes the time from each ``put`` to the arrival of the estimate with the same
+stamp (both clocks are the bench's ``time.perf_counter``): what a controller on the same host
+waits. At 1 kHz the recorded joint states are re-stamped 1 ms apart (the recorded motion played
+five times as fast); the fusion rate stays the configured one in sensor time.
+
+Reported per rate: median, p99 and max latency (ms), the estimates received of those sent, and
+the share of fusion steps (estimates not flagged ``predicted``), whose queries dominate the tail.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from contextlib import ExitStack
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import numpy as np
+import zenoh
+
+from graspstate.common import messages, transport
+from graspstate.common.log import get_logger
+from graspstate.common.recording import RecordingReader
+from graspstate.common.timing import latency_stats
+
+log = get_logger("bench.pipeline")
+
+NODES = (("kinematics", ["kinematics"]), ("torque", ["torque"]),
+         ("fusion", ["fusion", "--estimator", "joints+torque"]))
+
+
+def _entry_point() -> list[str]:
+    import shutil
+    import sys
+
+    exe = Path(sys.executable).with_name("graspstate")
+    if exe.exists():
+        return [str(exe)]
+    found = shutil.which("graspstate")
+    return [found] if found else [sys.executable, "-m", "graspstate.cli"]
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def pipeline_latency(recording: Path, rates_hz: tuple[float, ...] = (200.0, 1000.0),
+                     seconds: float = 8.0, log_dir: Path | None = None) -> dict[str, Any]:
+    """Latency rows (one per rate) of the joint modes' pipeline on ``recording``'s joint states."""
+    import subprocess
+    import tempfile
+
+    with RecordingReader(recording) as reader:
+        scene = reader.first("graspstate/scene/init")
+        jss = [r.message for r in reader.messages(keys=["graspstate/hand/joint_state"])]
+    if not isinstance(scene, messages.SceneInit) or not jss:
+        raise ValueError(f"{recording}: needs a SceneInit and joint states")
+    ep = f"tcp/127.0.0.1:{_free_port()}"
+    logs = Path(log_dir or tempfile.mkdtemp(prefix="graspstate-bench-"))
+    rows: list[dict[str, Any]] = []
+    with ExitStack() as stack:
+        router = transport.open_session(transport.transport_args(listen=[ep], mode="router"))
+        stack.callback(router.close)
+        procs = []
+        for node, argv in NODES:
+            out = stack.enter_context(open(logs / f"{node}.log", "wb"))
+            procs.append(subprocess.Popen([*_entry_point(), "service", *argv, "--connect", ep],
+                                          stdout=out, stderr=subprocess.STDOUT))
+        stack.callback(_stop, procs)
+        missing = transport.wait_for_tokens(
+            router, [transport.health_key("graspstate", n) for n, _ in NODES], 60.0)
+        if missing:
+            raise RuntimeError(f"pipeline did not start (no token on {missing}); logs in {logs}")
+        for run, rate in enumerate(rates_hz):
+            rows.append(_one_rate(router, scene, jss, rate, seconds, run))
+    return {"recording": str(recording), "rows": rows, "log_dir": str(logs)}
+
+
+def _stop(procs: list[Any]) -> None:
+    for p in procs:
+        p.terminate()
+    for p in procs:
+        try:
+            p.wait(10)
+        except Exception:
+            p.kill()
+
+
+def _one_rate(router: zenoh.Session, scene: messages.SceneInit, jss: list[Any], rate_hz: float,
+              seconds: float, run: int) -> dict[str, Any]:
+    period_ns = round(1e9 / rate_hz)
+    n = min(len(jss), int(seconds * rate_hz))
+    t0_ns = scene.stamp_ns + run * 10**12  # a new run per rate: a SceneInit with its own stamp
+    sent_at: dict[int, float] = {}
+    got: dict[int, tuple[float, bool]] = {}
+    lock = threading.Lock()
+    done = threading.Event()
+
+    def on_estimate(sample: zenoh.Sample) -> None:
+        t = time.perf_counter()
+        est = messages.decode(messages.GraspEstimate, sample.payload.to_bytes())
+        with lock:
+            got[est.stamp_ns] = (t, "predicted" in est.flags)
+            if len(got) >= n:
+                done.set()
+
+    sub = router.declare_subscriber("graspstate/fusion/estimate", on_estimate)
+    pub_scene = transport.declare_publisher(router, "graspstate/scene/init", block=True)
+    pub = transport.declare_publisher(router, "graspstate/hand/joint_state", block=True)
+    time.sleep(0.5)
+    pub_scene.put(messages.encode(msgspec.structs.replace(scene, stamp_ns=t0_ns)))
+    time.sleep(0.5)  # the models load on the first SceneInit
+    payloads = [messages.encode(msgspec.structs.replace(js, stamp_ns=t0_ns + i * period_ns))
+                for i, js in enumerate(jss[:n])]
+    start = time.perf_counter() + 0.05
+    for i, data in enumerate(payloads):
+        due = start + i / rate_hz
+        while (wait := due - time.perf_counter()) > 0:
+            time.sleep(min(wait, 0.0005) if wait < 0.002 else wait - 0.001)
+        sent_at[t0_ns + i * period_ns] = time.perf_counter()
+        pub.put(data)
+    done.wait(30.0)
+    sub.undeclare()
+    pub.undeclare()
+    pub_scene.undeclare()
+    with lock:
+        lat = np.array([got[s][0] - t for s, t in sent_at.items() if s in got])
+        fused = sum(1 for s in sent_at if s in got and not got[s][1])
+        received = len([s for s in sent_at if s in got])
+    stats = latency_stats(lat.tolist(), unit="ms", digits=3) if len(lat) else {}
+    return {"rate_hz": rate_hz, "sent": n, "received": received, "fusion_steps": fused,
+            **{f"latency_{k}": v for k, v in stats.items()},
+            "latency_max_ms": round(float(lat.max()) * 1e3, 3) if len(lat) else None}
+
+
+def format_rows(result: dict[str, Any]) -> list[str]:
+    """Report lines of :func:`pipeline_latency`."""
+    lines = ["joint_state -> estimate over Zenoh (kinematics, torque, fusion as processes; "
+             f"{Path(result['recording']).name}):"]
+    for r in result["rows"]:
+        nan = float("nan")
+        lines.append(f"  {r['rate_hz']:6.0f} Hz: median {r.get('latency_median_ms', nan):.2f} ms,"
+                     f" p99 {r.get('latency_p99_ms', nan):.2f} ms, max "
+                     f"{r.get('latency_max_ms') or nan:.2f} ms; {r['received']}/{r['sent']}"
+                     f" estimates, {r['fusion_steps']} fusion steps")
+    return lines
