@@ -28,6 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("eval", "run the estimator offline on recordings and score it against ground truth"),
     "bench": ("bench", "benchmark the fusion step and offline replay"),
     "service": ("service", "run one pipeline process (what launch spawns)"),
+    "launch": ("launch", "run a launch file's nodes on this host, supervised (launch/*.yaml)"),
     "export": ("export", "write recordings and their estimates as an MCAP that Foxglove opens"),
     "config": ("config", "print the effective configuration (every default, one line on each)"),
 }
