@@ -14,6 +14,7 @@ from pathlib import Path
 import msgspec
 import pytest
 import zenoh
+from mcap.reader import make_reader
 
 from graspstate.cli.service import build_service_parser
 from graspstate.common import messages as m
@@ -127,6 +128,10 @@ def test_replay_keys_move_known_keys_to_the_namespace() -> None:
         select_keys(avail, ["ground_truth"], NS)
     with pytest.raises(ValueError, match="camera/image"):
         select_keys(avail, ["camera/image"], NS)
+    # A recorded session's own service reports are played only when named.
+    nodes = ["graspstate/progress/fusion", "graspstate/status/fusion"]
+    assert select_keys(avail + nodes, None, NS) == avail[:2]
+    assert select_keys(avail + nodes, ["progress/fusion"], NS) == nodes[:1]
 
 
 def test_payload_checks_use_the_key_type_or_a_stamp() -> None:
@@ -174,6 +179,24 @@ def test_sample_recorder_writes_good_payloads_and_counts_bad_ones(tmp_path: Path
     back = RecordingReader(path)
     assert back.complete
     assert [r.data for r in back.messages(decode=False)] == good  # stamp order = seq order
+
+
+def test_sample_recorder_writes_the_receive_time_as_log_time(tmp_path: Path) -> None:
+    path = tmp_path / "r.mcap"
+    recorder = SampleRecorder(RecordingWriter(path))
+    for i, receive_ns in enumerate([T0_NS + 30, T0_NS + 10, T0_NS + 20]):
+        recorder.submit(f"{NS}/hand/joint_state", m.encode(m.JointState(
+            stamp_ns=100 + i, seq=i, names=["a"], q_rad=[0.0])), receive_ns)
+    before = time.time_ns()
+    recorder.submit(NOTE_KEY, msgspec.msgpack.encode({"stamp_ns": 7}))  # now, by default
+    recorder.close()
+    back = RecordingReader(path)
+    assert [(r.stamp_ns, r.receive_ns) for r in back.messages(keys=["hand/joint_state"])] == [
+        (100, T0_NS + 30), (101, T0_NS + 10), (102, T0_NS + 20)]
+    assert [r.stamp_ns for r in back.messages(timing="receive", keys=["hand/joint_state"])] == [
+        101, 102, 100]
+    note = next(back.messages(keys=[NOTE_KEY]))
+    assert note.stamp_ns == 7 and before <= note.receive_ns <= time.time_ns()
 
 
 # --------------------------------------------------------------------------- the CLI shell
@@ -259,6 +282,41 @@ def test_player_to_recorder_keeps_every_message(tmp_path: Path) -> None:
     # Same channels and types as the original (schemas come from the key, not the payload).
     assert [(c.key, c.type_name, c.count) for c in back.channels()] == [
         (c.key, c.type_name, c.count) for c in RecordingReader(tmp_path / "in.mcap").channels()]
+
+
+@pytest.mark.slow
+def test_recorder_writes_receive_times_as_log_time_and_stamps_as_publish_time(
+        tmp_path: Path) -> None:
+    port = free_port()
+    out = tmp_path / "out.mcap"
+    js_key = f"{NS}/hand/joint_state"
+    stamps = [1_000 + 7 * i for i in range(20)]  # far from the wall clock, on purpose
+    with GraspstateProcess(["service", "recorder", str(out), "--listen", endpoint(port)],
+                           tmp_path) as recorder, session_on(connect=[endpoint(port)]) as session:
+        wait_for_service(session, "recorder", recorder)
+        pub = transport.declare_publisher(session, js_key, block=True)
+        sent = []
+        for i, stamp in enumerate(stamps):
+            sent.append(time.time_ns())
+            pub.put(m.encode(m.JointState(stamp_ns=stamp, seq=i, names=["a"], q_rad=[0.1])))
+            time.sleep(0.01)
+        wait_until(lambda: processed(session) == len(stamps), 30.0, "recorder caught up",
+                   recorder)
+        done = time.time_ns()
+        assert recorder.stop() == 0, recorder.logs()
+    with open(out, "rb") as f:  # the raw file, read by mcap itself
+        got = [(msg.publish_time, msg.log_time) for _, _, msg in
+               make_reader(f).iter_messages(log_time_order=False)]
+    assert [p for p, _ in got] == stamps
+    logs = [t for _, t in got]
+    assert logs == sorted(logs)
+    for i, t in enumerate(logs):  # received after it was sent, before the recorder caught up
+        assert sent[i] <= t <= done, (i, sent[i], t, done)
+    assert (logs[-1] - logs[0]) * 1e-9 > 0.1  # the real 10 ms gaps, not the 7 ns stamps
+    back = RecordingReader(out)
+    assert back.has_receive_times()
+    assert [r.stamp_ns for r in back.messages()] == stamps
+    assert [r.receive_ns for r in back.messages(timing="receive")] == logs
 
 
 @pytest.mark.slow

@@ -1,6 +1,6 @@
 """The recorder's pure logic: check each payload, stamp it, hand it to a writer thread.
 
-No Zenoh here. :class:`SampleRecorder` receives ``(key, payload)`` pairs from any thread
+No Zenoh here. :class:`SampleRecorder` receives ``(key, payload, receive time)`` from any thread
 (:meth:`SampleRecorder.submit` only enqueues, so a Zenoh callback never waits for the disk), and
 one writer thread checks and writes them in arrival order:
 
@@ -8,13 +8,16 @@ one writer thread checks and writes them in arrival order:
    a key without one only needs a msgpack map with an integer ``stamp_ns``;
 2. a payload that fails is counted and not written; the first failure on a key is logged, later
    ones only counted;
-3. a good payload is written unchanged with its own ``stamp_ns`` as MCAP log time.
+3. a good payload is written unchanged, with its own ``stamp_ns`` as MCAP ``publish_time`` and
+   its receive time (ns, the recorder host's wall clock, ``time.time_ns()``, taken by the caller
+   when the sample arrived, else at :meth:`~SampleRecorder.submit`) as MCAP ``log_time``.
 """
 
 from __future__ import annotations
 
 import queue
 import threading
+import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -32,7 +35,8 @@ class RawWriter(Protocol):
     """What the recorder needs of ``RecordingWriter``."""
 
     def write_raw(self, key: str, data: bytes, stamp_ns: int,
-                  kind: type[Message] | None = None) -> None: ...
+                  kind: type[Message] | None = None, *,
+                  receive_ns: int | None = None) -> None: ...
 
     def close(self) -> None: ...
 
@@ -95,7 +99,8 @@ _STOP = object()  # queue sentinel: everything before it is written, then the th
 class SampleRecorder:
     """Checks and writes submitted payloads on its own thread; :meth:`close` drains and closes.
 
-    Invariant of the queue: items are ``(key, data)`` in arrival order, ``_STOP`` last.
+    Invariant of the queue: items are ``(key, data, receive_ns)`` in arrival order, ``_STOP``
+    last.
     ``_lock`` guards ``_stats`` (updated by the writer and by :meth:`submit`, read by anyone).
     """
 
@@ -111,13 +116,16 @@ class SampleRecorder:
         self._thread = threading.Thread(target=self._run, name="recorder-writer", daemon=True)
         self._thread.start()
 
-    def submit(self, key: str, data: bytes) -> None:
-        """Queue one payload (never blocks on the disk; safe from any thread)."""
+    def submit(self, key: str, data: bytes, receive_ns: int | None = None) -> None:
+        """Queue one payload received at ``receive_ns`` (ns since the epoch, wall clock; None:
+        now). Never blocks on the disk; safe from any thread."""
+        if receive_ns is None:
+            receive_ns = time.time_ns()
         if self._closing.is_set() or self.error is not None:
             with self._lock:
                 self._stats.dropped += 1
             return
-        self._queue.put((key, data))
+        self._queue.put((key, data, receive_ns))
 
     def stats(self) -> RecorderStats:
         """A consistent copy of the counts so far."""
@@ -138,8 +146,8 @@ class SampleRecorder:
     def _run(self) -> None:
         try:
             while (item := self._queue.get()) is not _STOP:
-                key, data = cast(tuple[str, bytes], item)
-                self._write(key, data)
+                key, data, receive_ns = cast(tuple[str, bytes, int], item)
+                self._write(key, data, receive_ns)
         except BaseException as exc:  # keep the process alive; the service reports it at exit
             self.error = exc
             log.exception("writing the recording failed; no more messages are written")
@@ -152,10 +160,10 @@ class SampleRecorder:
                 self.error = self.error or exc
                 log.exception("closing the recording failed")
 
-    def _write(self, key: str, data: bytes) -> None:
+    def _write(self, key: str, data: bytes, receive_ns: int) -> None:
         try:
             stamp_ns, kind = check_payload(key, data)
-            self._writer.write_raw(key, data, stamp_ns, kind)
+            self._writer.write_raw(key, data, stamp_ns, kind, receive_ns=receive_ns)
         except MessageError as exc:  # includes the writer's per-message RecordedMessageError
             with self._lock:
                 first = not self._stats.invalid[key]

@@ -6,8 +6,12 @@ Reads: ``NS/**`` (or the ``--keys`` patterns): every key, e.g. ``NS/hand/joint_s
 ``stamp_ns``. With ``--with-ground-truth`` also the simulator's truth, ``truth/NS/**``
 (GroundTruth, RunTruth), which lives outside the namespace. Query replies are not samples and
 are not seen.
-Writes: the MCAP file only (payload bytes unchanged, log time = the message's ``stamp_ns``;
-channels of known keys carry their JSON Schema). Chunks are flushed as they fill, so a killed
+Writes: the MCAP file only: payload bytes unchanged; MCAP ``publish_time`` = the message's
+``stamp_ns`` (sensor time), MCAP ``log_time`` = its receive time, ns since the epoch on this
+host's wall clock (``time.time_ns()`` in the Zenoh callback), so the file keeps the session's
+real latencies (``log_time - publish_time``, plus the offset between the sensor's clock and this
+host's) and ``graspstate service player --timing receive`` replays the arrivals as they were.
+Channels of known keys carry their JSON Schema. Chunks are flushed as they fill, so a killed
 recorder leaves a file readable up to its last full chunk; SIGINT/SIGTERM close it cleanly
 (summary written).
 Queryable: ``NS/recorder/stats`` replies the counts so far as JSON (``{"written": {key: n},
@@ -25,6 +29,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import time
 
 import zenoh
 
@@ -88,9 +93,11 @@ def _record(args: argparse.Namespace, session: zenoh.Session, patterns: list[str
     recorder = SampleRecorder(writer, on_error=flag.set)  # a failed disk stops the service
 
     def on_sample(sample: zenoh.Sample) -> None:
-        # Runs on a Zenoh thread: copy the bytes and return; the writer thread does the rest.
+        # Runs on a Zenoh thread: take the receive time, copy the bytes and return; the writer
+        # thread does the rest.
         if sample.kind == zenoh.SampleKind.PUT:
-            recorder.submit(str(sample.key_expr), sample.payload.to_bytes())
+            receive_ns = time.time_ns()
+            recorder.submit(str(sample.key_expr), sample.payload.to_bytes(), receive_ns)
 
     def on_stats_query(query: zenoh.Query) -> None:
         query.reply(query.key_expr, json.dumps(recorder.stats().as_dict()),
