@@ -16,8 +16,12 @@ in each) so that the vision side reaches the robot side at ``tcp/10.23.0.1:7447`
 
 Processes run in a namespace with ``ip netns exec NS ...`` (:meth:`TwoHosts.spawn`,
 :meth:`TwoHosts.run`). Leaving the ``with`` (whatever happened) sends SIGINT to what
-:meth:`TwoHosts.spawn` started, SIGKILL after a grace time, kills whatever else still runs in the
-namespaces and deletes them (their veth pairs go with them).
+:meth:`TwoHosts.spawn` started, SIGKILL after a grace time, stops whatever else still runs in the
+namespaces (SIGTERM, then SIGKILL) and deletes them (their veth pairs go with them).
+
+By hand (as root, from the repository): ``.venv/bin/python -m tests.netns up --tag hand`` makes
+``gs-robot-hand`` and ``gs-vision-hand`` and holds them until Ctrl-C; run anything in them with
+``ip netns exec gs-robot-hand ...``.
 
 :func:`unavailable_reason` says, in one line, why namespaces cannot be created here (not root,
 no ``ip``, not permitted), or None.
@@ -60,7 +64,8 @@ def _tc() -> str | None:
 
 def unavailable_reason() -> str | None:
     """Why network namespaces cannot be created here (one line), or None when they can: checks
-    Linux, root, ``ip`` (iproute2), then creates and deletes a probe namespace."""
+    Linux, root, ``ip`` (iproute2), then creates a probe namespace with a veth pair in it and
+    deletes it."""
     if not sys.platform.startswith("linux"):
         return f"network namespaces need Linux (this is {sys.platform})"
     if os.geteuid() != 0:
@@ -72,7 +77,13 @@ def unavailable_reason() -> str | None:
     out = subprocess.run([ip, "netns", "add", name], capture_output=True, text=True, timeout=20)
     if out.returncode != 0:
         return f"`ip netns add` is not permitted here: {(out.stderr or out.stdout).strip()}"
-    subprocess.run([ip, "netns", "del", name], capture_output=True, timeout=20)
+    try:
+        veth = subprocess.run([ip, "-n", name, "link", "add", "probe0", "type", "veth", "peer",
+                               "name", "probe1"], capture_output=True, text=True, timeout=20)
+    finally:
+        subprocess.run([ip, "netns", "del", name], capture_output=True, timeout=20)
+    if veth.returncode != 0:
+        return f"no veth pairs here (`ip link add ... type veth`): {veth.stderr.strip()}"
     return None
 
 
@@ -96,14 +107,17 @@ class Spawned:
         return self.log.read_text(errors="replace") if self.log.exists() else ""
 
     def stop(self, grace_s: float = 15.0) -> int:
-        """SIGINT, then SIGKILL after ``grace_s``; the exit code."""
-        if self.proc.poll() is None:
+        """SIGINT, SIGTERM after ``grace_s`` (SIGINT is ignored by a child of a background
+        job), SIGKILL 3 s later; the exit code."""
+        for sig, wait_s in ((signal.SIGINT, grace_s), (signal.SIGTERM, 3.0)):
+            if self.proc.poll() is not None:
+                break
             with contextlib.suppress(ProcessLookupError):
-                self.proc.send_signal(signal.SIGINT)
-            try:
-                self.proc.wait(grace_s)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
+                self.proc.send_signal(sig)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self.proc.wait(wait_s)
+        if self.proc.poll() is None:
+            self.proc.kill()
         return self.proc.wait()
 
 
@@ -181,24 +195,25 @@ class TwoHosts:
         """``ip netns exec NS ARGV...``."""
         return [self._ipcmd, "netns", "exec", ns, *map(str, argv)]
 
-    def spawn(self, ns: str, argv: Sequence[str | os.PathLike[str]], name: str,
-              env: dict[str, str] | None = None) -> Spawned:
+    def spawn(self, ns: str, argv: Sequence[str | os.PathLike[str]], name: str, *,
+              cwd: Path | None = None, env: dict[str, str] | None = None) -> Spawned:
         """Start ``argv`` in namespace ``ns`` (``ip netns exec`` execs it: the pid is the
         command's), stdout and stderr to ``LOG_DIR/<name>.log``; stopped on leaving."""
         log = self.log_dir / f"{name}.log"
-        with open(log, "wb") as out:
+        with open(log, "ab") as out:
             proc = subprocess.Popen(self.argv(ns, argv), stdout=out, stderr=subprocess.STDOUT,
-                                    stdin=subprocess.DEVNULL,
+                                    stdin=subprocess.DEVNULL, cwd=cwd,
                                     env=dict(env or os.environ, PYTHONUNBUFFERED="1"))
         sp = Spawned(name, ns, proc, log)
         self.spawned.append(sp)
         return sp
 
-    def run(self, ns: str, argv: Sequence[str | os.PathLike[str]], timeout_s: float,
-            env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+    def run(self, ns: str, argv: Sequence[str | os.PathLike[str]], timeout_s: float, *,
+            cwd: Path | None = None, env: dict[str, str] | None = None,
+            ) -> subprocess.CompletedProcess[str]:
         """Run ``argv`` in ``ns`` to completion (stdout and stderr captured, text)."""
         return subprocess.run(self.argv(ns, argv), capture_output=True, text=True,
-                              timeout=timeout_s, stdin=subprocess.DEVNULL,
+                              timeout=timeout_s, stdin=subprocess.DEVNULL, cwd=cwd,
                               env=dict(env or os.environ, PYTHONUNBUFFERED="1"))
 
     def relay_report(self) -> dict[str, object] | None:
@@ -257,20 +272,29 @@ class TwoHosts:
         self.relay = self.spawn(self.link_ns, [
             sys.executable, "-m", "tests.netns", "relay", "--listen",
             f"{ROBOT_ADDR}:{ROUTER_PORT}", "--to", f"10.23.1.1:{ROUTER_PORT}", "--delay-ms",
-            f"{self.delay_ms:g}"], "relay")
+            f"{self.delay_ms:g}"], "relay", cwd=Path(__file__).resolve().parents[1])
         deadline = time.monotonic() + 20.0
         while "listening" not in self.relay.output():
             if not self.relay.running() or time.monotonic() > deadline:
                 raise NetnsError(f"the delay relay did not start:\n{self.relay.output()}")
             time.sleep(0.05)
 
-    def _kill_rest(self, ns: str) -> None:
-        """SIGKILL the processes still in ``ns`` (started by this test in its own namespace)."""
+    def _pids(self, ns: str) -> list[int]:
         out = subprocess.run([self._ipcmd, "netns", "pids", ns], capture_output=True, text=True,
                              timeout=20)
-        for pid in out.stdout.split():
-            with contextlib.suppress(ProcessLookupError, ValueError):
-                os.kill(int(pid), signal.SIGKILL)
+        return [int(p) for p in out.stdout.split() if p.isdigit()]
+
+    def _kill_rest(self, ns: str, grace_s: float = 3.0) -> None:
+        """SIGTERM the processes still in ``ns`` (only ours can be there: the namespace is this
+        object's), SIGKILL those left after ``grace_s``."""
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            pids = self._pids(ns)
+            for pid in pids:
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, sig)
+            deadline = time.monotonic() + grace_s
+            while pids and self._pids(ns) and time.monotonic() < deadline:
+                time.sleep(0.05)
 
 
 # ------------------------------------------------------------------------------- delay relay
@@ -316,8 +340,8 @@ class _Direction:
                     self.queue.popleft()
                 if not data:
                     break
+                self.late.append(time.monotonic() - due)  # before: a full receiver blocks
                 self.dst.sendall(data)
-                self.late.append(time.monotonic() - due)
         except OSError:
             pass
         finally:
@@ -349,8 +373,10 @@ def relay_main(argv: Sequence[str] | None = None) -> int:
     late: collections.deque[float] = collections.deque(maxlen=200_000)
     conns = 0
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # even if inherited ignored
     server = socket.create_server((lhost, int(lport)), reuse_port=False)
-    print(f"listening on {args.listen}, to {args.to}, {args.delay_ms:g} ms each way",
+    policy = "SCHED_FIFO" if os.sched_getscheduler(0) == os.SCHED_FIFO else "SCHED_OTHER"
+    print(f"listening on {args.listen}, to {args.to}, {args.delay_ms:g} ms each way ({policy})",
           flush=True)
     try:
         while True:
@@ -380,7 +406,41 @@ def relay_main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+def up_main(argv: Sequence[str] | None = None) -> int:
+    """``python -m tests.netns up [--tag T] [--delay-ms D]``: the two namespaces, by hand, until
+    Ctrl-C (then whatever still runs in them is stopped and they are deleted)."""
+    parser = argparse.ArgumentParser(prog="python -m tests.netns up")
+    parser.add_argument("--tag", default="hand", help="names gs-robot-TAG, gs-vision-TAG")
+    parser.add_argument("--delay-ms", type=float, default=2.0, help="each way")
+    parser.add_argument("--log-dir", type=Path, default=None)
+    args = parser.parse_args(argv)
+    reason = unavailable_reason()
+    if reason is not None:
+        print(f"tests.netns: {reason}", file=sys.stderr)
+        return 2
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    log_dir = args.log_dir or Path(f"/tmp/gs-netns-{args.tag}")
+    with TwoHosts(args.tag, log_dir, delay_ms=args.delay_ms) as net:
+        how = f"relay ({net.note}; its log {log_dir}/relay.log)" if net.mode == "relay" \
+            else "tc netem"
+        print(f"namespaces {net.robot_ns} (robot) and {net.vision_ns} (vision): the vision side "
+              f"reaches the robot side at {net.robot_endpoint}, {args.delay_ms:g} ms each way by "
+              f"{how}. Ctrl-C deletes them.", flush=True)
+        try:
+            while True:
+                time.sleep(3600)
+        except (KeyboardInterrupt, SystemExit):
+            pass
+    report = net.relay_report()
+    if report is not None:
+        print(f"relay: {json.dumps(report)}")
+    return 0
+
+
 if __name__ == "__main__":
-    if len(sys.argv) > 1 and sys.argv[1] == "relay":
-        sys.exit(relay_main(sys.argv[2:]))
-    sys.exit(f"usage: {sys.argv[0]} relay --listen HOST:PORT --to HOST:PORT [--delay-ms D]")
+    commands = {"relay": relay_main, "up": up_main}
+    if len(sys.argv) > 1 and sys.argv[1] in commands:
+        sys.exit(commands[sys.argv[1]](sys.argv[2:]))
+    sys.exit(f"usage: {sys.argv[0]} up [--tag T] [--delay-ms D] | relay --listen HOST:PORT "
+             "--to HOST:PORT [--delay-ms D]")

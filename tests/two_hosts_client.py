@@ -89,15 +89,16 @@ def latency(args: argparse.Namespace) -> dict[str, Any]:
         missing, _ = _wait_tokens(session, args.namespace, args.wait_for, args.timeout)
         if missing:
             return {"missing": missing}
-        rows = [_one_rate(session, args.namespace, scene, jss, rate, args.seconds, args.run + i)
-                for i, rate in enumerate(args.rate)]
+        rows = [_one_rate(session, args.namespace, scene, jss, rate, args.seconds, args.run + i,
+                          args.dump) for i, rate in enumerate(args.rate)]
         return {"connect": args.connect, "rows": rows}
     finally:
         session.close()
 
 
 def _one_rate(session: zenoh.Session, ns: str, scene: messages.SceneInit, jss: list[Any],
-              rate_hz: float, seconds: float, run: int) -> dict[str, Any]:
+              rate_hz: float, seconds: float, run: int, dump: str | None = None,
+              ) -> dict[str, Any]:
     period_ns = round(1e9 / rate_hz)
     n = min(len(jss), int(seconds * rate_hz))
     t0_ns = scene.stamp_ns + run * 10**12  # a new run: a SceneInit with its own stamp
@@ -142,16 +143,28 @@ def _one_rate(session: zenoh.Session, ns: str, scene: messages.SceneInit, jss: l
     modes: dict[str, Any] = {}
     with lock:
         for mode, by_stamp in sorted(got.items()):
-            lat = np.array([by_stamp[s][0] - sent_at[s] for s in stamps if s in by_stamp]) * 1e3
-            row: dict[str, Any] = {"received": len(lat),
-                                   "fusion_steps": sum(1 for s in stamps if s in by_stamp
-                                                       and not by_stamp[s][1])}
-            if len(lat):
-                row.update(median_ms=round(float(np.median(lat)), 3),
-                           p99_ms=round(float(np.percentile(lat, 99)), 3),
-                           max_ms=round(float(lat.max()), 3))
+            seen = [s for s in stamps if s in by_stamp]
+            lat = np.array([by_stamp[s][0] - sent_at[s] for s in seen]) * 1e3
+            fused = np.array([not by_stamp[s][1] for s in seen], dtype=bool)
+            row: dict[str, Any] = {"received": len(lat), "fusion_steps": int(fused.sum())}
+            row.update(_stats(lat))
+            # the fusion steps (queries to kinematics and torque) and the predictions apart
+            row["fused"] = _stats(lat[fused])
+            row["predicted"] = _stats(lat[~fused])
             modes[mode] = row
+            if dump is not None:  # (stamp offset s, latency ms, fused) per estimate
+                with open(f"{dump}-{rate_hz:g}hz-{mode}.json", "w") as f:
+                    json.dump([[(s - t0_ns) * 1e-9, float(x), bool(u)]
+                               for s, x, u in zip(seen, lat, fused, strict=True)], f)
     return {"rate_hz": rate_hz, "sent": n, "modes": modes}
+
+
+def _stats(lat_ms: np.ndarray) -> dict[str, float]:
+    if not len(lat_ms):
+        return {}
+    return {"median_ms": round(float(np.median(lat_ms)), 3),
+            "p99_ms": round(float(np.percentile(lat_ms, 99)), 3),
+            "max_ms": round(float(lat_ms.max()), 3)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -173,6 +186,8 @@ def main(argv: list[str] | None = None) -> int:
     q.add_argument("--run", type=int, default=1, help="run number (stamps: +run * 1000 s)")
     q.add_argument("--wait-for", nargs="*", default=[], metavar="NODE")
     q.add_argument("--timeout", type=float, default=60.0)
+    q.add_argument("--dump", default=None, metavar="PREFIX",
+                   help="write each estimate's latency to PREFIX-<rate>hz-<mode>.json")
     args = parser.parse_args(argv)
     if args.command == "latency":
         args.rate = args.rate or [200.0]

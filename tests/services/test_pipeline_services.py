@@ -256,15 +256,22 @@ def test_vision_and_fusion_fuse_tags_late_and_republish_corrected(pipeline: Pipe
                                                                   ketchup: Recorded) -> None:
     features = Collector(pipeline.router, f"{NS}/vision/features", messages.FeatureSet)
     estimates = Collector(pipeline.router, f"{NS}/fusion/estimate", messages.GraspEstimate)
+    progress = Collector(pipeline.router, f"{NS}/progress/fusion-tag", messages.Progress)
     jss = ketchup.joint_states[:400]  # 2 s: 20 images
+    # in-process: the tag features of the same images
+    hand, obj = load_models(ketchup.scene)
+    want = tag_feature_sets(KETCHUP, obj, 0, end_ns=jss[-1].stamp_ns).sets
+    fkey = f"{NS}/vision/features"
+    progress.wait(lambda items: bool(items), 5.0)  # (every status period at the latest)
+    base = progress.items[-1].handled.get(fkey, 0)
     _feed_joint_states(pipeline, ketchup, "fusion-tag", jss, with_images=True)
     n_images = len([k for k, m in ketchup.images if k.endswith("camera/image")
                     and m.stamp_ns <= jss[-1].stamp_ns])
-    wait_until(lambda: len(features.items) >= 1, 30.0, "feature sets", pipeline.procs["vision"])
-    time.sleep(1.0)  # the last images: AprilTag detection takes ~10 ms each
-    # in-process: the same tag features from the same images
-    hand, obj = load_models(ketchup.scene)
-    want = tag_feature_sets(KETCHUP, obj, 0, end_ns=jss[-1].stamp_ns).sets
+    wait_until(lambda: len(features.items) >= len(want), 30.0, "feature sets",
+               pipeline.procs["vision"])
+    # every set handled by fusion (fused at its stamp, by rollback when it came late)
+    progress.wait(lambda items: items[-1].handled.get(fkey, 0) >= base + len(want))
+    progress.close()
     got = [f for f in features.items if f.stamp_ns <= jss[-1].stamp_ns]
     assert len(want) == len(got) > 0 and n_images >= len(got)
     for g, w in zip(got, want, strict=True):

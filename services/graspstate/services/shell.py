@@ -34,6 +34,7 @@ import argparse
 import os
 import queue
 import socket
+import sys
 import threading
 import time
 from collections import Counter, deque
@@ -47,6 +48,7 @@ from graspstate.common import messages, transport
 from graspstate.common.log import get_logger
 
 log = get_logger("shell")
+SWITCH_INTERVAL_S = 0.0005
 PROGRESS_EVERY = 16  # inputs handled between two Progress reports while inputs keep coming
 
 
@@ -165,6 +167,10 @@ class ServiceShell:
 
     # --- lifetime ---------------------------------------------------------------------------
     def __enter__(self) -> ServiceShell:
+        # Zenoh's threads hand samples over through Python callbacks, which wait for the GIL
+        # while the main thread computes; at the default 5 ms switch interval that wait alone
+        # would exceed the latency budget.
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
         self.flag.install()
         try:
             self._session = transport.open_session(self.args)

@@ -47,6 +47,7 @@ from graspstate.common.models.hand import HandModel
 from graspstate.common.models.objects import ObjectModel
 from graspstate.common.models.registry import hand_named, object_named
 from graspstate.common.vision.camera import PinholeCamera
+from graspstate.common.vision.camera_infos import CameraInfos
 from graspstate.common.vision.pnp import PnpBaseline
 
 ContactsFactory = Callable[[HandModel, ObjectModel, SceneInit], ContactSource]
@@ -84,7 +85,7 @@ class FusionCore:
         self.pending_s, self.max_pending = pending_s, max_pending
         self.contact_messages = contact_messages
         self.run: _Run | None = None
-        self._cameras: dict[str, deque[CameraInfo]] = {}
+        self._cameras = CameraInfos(self.config.history_s)
         self._pending: list[FeatureSet] = []
         self.max_early = 400  # joint states kept while there is no run (2 s at 200 Hz)
         self._early: deque[JointState] = deque(maxlen=self.max_early)
@@ -111,7 +112,7 @@ class FusionCore:
             filt = GraspEKF(hand, obj, scene, self.mode, self.config, contacts=source,
                             contact_messages=self.contact_messages)
         self.run = _Run(scene, hand, obj, filt)
-        self._cameras.clear()
+        self._cameras.keep_since(scene.stamp_ns)  # an info may have overtaken the SceneInit
         self._pending.clear()
         self.runs += 1
         early, self._early = [js for js in self._early if js.stamp_ns >= scene.stamp_ns], deque(
@@ -149,14 +150,9 @@ class FusionCore:
 
     def on_camera_info(self, camera_id: str, info: CameraInfo) -> Handled:
         """Keep ``info`` for ``camera_id`` (the image key without its last chunk)."""
-        infos = self._cameras.setdefault(camera_id, deque())
-        if infos and info.stamp_ns <= infos[-1].stamp_ns:
-            return Handled() if info == infos[-1] else Handled(rejected="camera_info_out_of_order")
-        infos.append(info)
-        horizon = info.stamp_ns - round(self.config.history_s * 1e9)
-        while len(infos) > 1 and infos[1].stamp_ns <= horizon:
-            infos.popleft()
-        return Handled()
+        if self._cameras.add(camera_id, info) or info == self._cameras.newest(camera_id):
+            return Handled()
+        return Handled(rejected="camera_info_out_of_order")
 
     def on_features(self, fs: FeatureSet) -> Handled:
         """Fuse ``fs`` at its stamp now, or hold it until the joints reach its stamp."""
@@ -191,18 +187,8 @@ class FusionCore:
 
     # --- reads ------------------------------------------------------------------------------
     def camera_for(self, camera_id: str, stamp_ns: int) -> PinholeCamera | None:
-        """The camera ``camera_id`` (``""``: the only one) as its info at or before ``stamp_ns``
-        describes it."""
-        if not camera_id and len(self._cameras) == 1:
-            camera_id = next(iter(self._cameras))
-        infos = self._cameras.get(camera_id)
-        if not infos:
-            return None
-        best = None
-        for info in infos:
-            if info.stamp_ns <= stamp_ns:
-                best = info
-        return None if best is None else PinholeCamera.from_info(camera_id, best)
+        """The camera ``camera_id`` (``""``: the only one) at ``stamp_ns``."""
+        return self._cameras.camera(camera_id, stamp_ns)
 
     def view(self, query: ViewQuery) -> EstimateView:
         """What to render for an image captured at ``query.stamp_ns``."""

@@ -56,7 +56,6 @@ from __future__ import annotations
 import argparse
 import math
 import queue
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -74,8 +73,6 @@ if TYPE_CHECKING:
     from graspstate.services.sim.core import Simulation
 
 log = get_logger("sim")
-
-SWITCH_INTERVAL_S = 5e-4  # the GIL's hand-over interval: the publisher wakes on time
 
 # driver key suffix -> name of its output flag (--output-joint-state: args.output_joint_state)
 OUTPUTS: dict[str, str] = {
@@ -271,8 +268,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if shell.flag.is_set():
         return 0
-    sys.setswitchinterval(SWITCH_INTERVAL_S)
-    stop = threading.Event()
+    stop = threading.Event()  # the shell set a short GIL switch interval: pacing stays on time
     producer = _Producer(lambda: Simulation(scenario, config), sim, args.loop, args.lookahead,
                          stop)
     producer.start()  # the scene's renderer starts while the session opens

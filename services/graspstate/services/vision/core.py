@@ -28,6 +28,7 @@ from graspstate.common.log import get_logger
 from graspstate.common.messages import CameraInfo, FeatureSet, Image, SceneInit
 from graspstate.common.models.registry import hand_named, object_named
 from graspstate.common.vision.camera import PinholeCamera
+from graspstate.common.vision.camera_infos import CameraInfos
 from graspstate.common.vision.pixels import image_pixels
 from graspstate.common.vision.recorded_features import ContourFeatureSource, TimedImage
 from graspstate.common.vision.tag_features import TagFeatureConfig, TagFeatureExtractor
@@ -70,7 +71,7 @@ class VisionCore:
         self.scene: SceneInit | None = None
         self._tags: TagFeatureExtractor | None = None
         self._contours: ContourFeatureSource | None = None
-        self._infos: dict[str, deque[CameraInfo]] = {}
+        self._infos = CameraInfos(history_s)
         self.max_waiting = 30
         self._waiting: deque[tuple[str, Image]] = deque(maxlen=self.max_waiting)
         self._seq = 0
@@ -99,20 +100,14 @@ class VisionCore:
         if hand is not None:
             self._contours = ContourFeatureSource(hand, obj)
         self.scene = scene
-        self._infos.clear()
+        self._infos.keep_since(scene.stamp_ns)  # an info may have overtaken its SceneInit
         self._waiting = deque(((c, im) for c, im in self._waiting
                                if im.stamp_ns >= scene.stamp_ns), maxlen=self.max_waiting)
         return None
 
     def on_camera_info(self, camera_id: str, info: CameraInfo) -> list[FeatureSet]:
         """Keep ``info``; the sets of the images that were waiting for it."""
-        infos = self._infos.setdefault(camera_id, deque())
-        if infos and info.stamp_ns <= infos[-1].stamp_ns:
-            return []
-        infos.append(info)
-        while len(infos) > 1 and infos[1].stamp_ns <= info.stamp_ns - self.history_s * 1e9:
-            infos.popleft()
-        return self.retry()
+        return self.retry() if self._infos.add(camera_id, info) else []
 
     def retry(self) -> list[FeatureSet]:
         """Process the waiting images that can be processed now (oldest first)."""
@@ -127,11 +122,7 @@ class VisionCore:
 
     def camera(self, camera_id: str, stamp_ns: int) -> PinholeCamera | None:
         """The camera as its latest info at or before ``stamp_ns`` describes it."""
-        best = None
-        for info in self._infos.get(camera_id, ()):
-            if info.stamp_ns <= stamp_ns:
-                best = info
-        return None if best is None else PinholeCamera.from_info(camera_id, best)
+        return self._infos.camera(camera_id, stamp_ns)
 
     def on_image(self, camera_id: str, image: Image) -> tuple[list[FeatureSet], str | None]:
         """The feature sets of ``image`` and, if it could not be used, why. An image that comes

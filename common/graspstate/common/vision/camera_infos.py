@@ -1,0 +1,58 @@
+"""The CameraInfo history of each camera, for pairing an image or a feature set with the camera
+as it was at its capture stamp (the camera may move in the palm frame P).
+
+Camera ids are image keys without their last chunk (``graspstate/camera``). Infos older than
+``history_s`` behind the newest of their camera are forgotten (the last one before the horizon is
+kept, so that a stamp inside the history always finds one).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+from graspstate.common.messages import CameraInfo
+from graspstate.common.vision.camera import PinholeCamera
+
+
+class CameraInfos:
+    """Per camera, the infos of the last ``history_s`` seconds, in stamp order."""
+
+    def __init__(self, history_s: float = 2.0) -> None:
+        self.history_s = history_s
+        self._infos: dict[str, deque[CameraInfo]] = {}
+
+    def __len__(self) -> int:
+        return len(self._infos)
+
+    def add(self, camera_id: str, info: CameraInfo) -> bool:
+        """Keep ``info``; False (nothing kept) when it is not newer than the camera's newest."""
+        infos = self._infos.setdefault(camera_id, deque())
+        if infos and info.stamp_ns <= infos[-1].stamp_ns:
+            return False
+        infos.append(info)
+        horizon = info.stamp_ns - round(self.history_s * 1e9)
+        while len(infos) > 1 and infos[1].stamp_ns <= horizon:
+            infos.popleft()
+        return True
+
+    def newest(self, camera_id: str) -> CameraInfo | None:
+        infos = self._infos.get(camera_id)
+        return infos[-1] if infos else None
+
+    def camera(self, camera_id: str, stamp_ns: int) -> PinholeCamera | None:
+        """The camera ``camera_id`` (``""``: the only one) as its latest info at or before
+        ``stamp_ns`` describes it; None without such an info."""
+        if not camera_id and len(self._infos) == 1:
+            camera_id = next(iter(self._infos))
+        best = None
+        for info in self._infos.get(camera_id, ()):
+            if info.stamp_ns > stamp_ns:
+                break
+            best = info
+        return None if best is None else PinholeCamera.from_info(camera_id, best)
+
+    def keep_since(self, stamp_ns: int) -> None:
+        """Forget the infos stamped before ``stamp_ns`` (a new run starts there; an info of the
+        new run may have arrived before its SceneInit)."""
+        kept = {c: deque(i for i in q if i.stamp_ns >= stamp_ns) for c, q in self._infos.items()}
+        self._infos = {c: q for c, q in kept.items() if q}
