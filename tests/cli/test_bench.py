@@ -8,7 +8,8 @@ from graspstate.cli import main
 
 
 def test_bench_reports_step_times_and_replay(capsys) -> None:
-    assert main(["bench", "--steps", "20", "--json", "--object", "ketchup"]) == 0
+    assert main(["bench", "--steps", "20", "--json", "--object", "ketchup",
+                 "--pipeline-seconds", "0"]) == 0
     doc = json.loads(capsys.readouterr().out)
     fs = doc["fusion_step"]
     for part in ("step", "contacts", "kinematics_jacobians", "torque", "ekf_linalg"):
@@ -17,3 +18,13 @@ def test_bench_reports_step_times_and_replay(capsys) -> None:
     # stage lets the penetrating links explain the torques first; 3-4 before)
     assert fs["steps"] == 20 and fs["contacts_used_mean"] >= 1
     assert doc["replay"]["x_real_time_total"] > 0.0 and doc["nq"] == 16
+
+
+def test_bench_times_the_pipeline_over_zenoh(capsys) -> None:
+    assert main(["bench", "--steps", "20", "--json", "--object", "ketchup",
+                 "--pipeline-seconds", "1"]) == 0
+    rows = json.loads(capsys.readouterr().out)["pipeline"]["rows"]
+    assert [r["rate_hz"] for r in rows] == [200.0, 1000.0]
+    for r in rows:  # every joint state answered by an estimate, through three processes
+        assert r["received"] == r["sent"] > 0 and r["fusion_steps"] > 0
+        assert 0.0 < r["latency_median_ms"] <= r["latency_p99_ms"] <= r["latency_max_ms"]

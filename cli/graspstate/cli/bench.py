@@ -17,7 +17,10 @@ Times, in one run (compare the ratios; the machine is shared):
   rendering the virtual view and matching it, at the true pose moved by 5 mm / 3 deg;
 - on the same recording, fusing a feature set that arrives ``LATE_MS`` (300 ms) after its
   capture: ``GraspEKF.fuse_features`` in ``joints+torque+apriltag``, the rollback and the re-run
-  of every later joint state included (median, p99, and the events re-run per set).
+  of every later joint state included (median, p99, and the events re-run per set);
+- on the same recording, joint_state -> estimate over Zenoh with kinematics, torque and fusion
+  as their own processes, at 200 Hz and 1 kHz (``--pipeline-seconds`` each; 0 skips it):
+  :mod:`graspstate.cli.bench_pipeline`.
 
 The recordings folder: ``--recordings``, else ``$GRASPSTATE_RECORDINGS``, else ``./recordings``.
 Statistics are medians and p99 (:func:`graspstate.common.timing.latency_stats`). Targets
@@ -292,12 +295,14 @@ def time_late_feature_fusion(path: Path, latency_ms: float = LATE_MS,
 
 def run_bench(hand: HandModel, obj: ObjectModel, steps: int, recording: Path | None = None,
               apriltag_recording: Path | None = None,
-              recordings: Path | None = None) -> dict[str, Any]:
+              recordings: Path | None = None, pipeline_seconds: float = 0.0) -> dict[str, Any]:
     """Everything ``graspstate bench`` reports, as one JSON-ready dict. Defaults come from the
     recordings folder (:func:`~graspstate.common.resources.recordings_dir` of ``recordings``):
     the replay times its first recording (a synthetic one when there is none), the AprilTag row
     the camera images of ``apriltag_recording`` or its ``ketchup.mcap`` (no row when that does
-    not exist or OpenCV is not installed)."""
+    not exist or OpenCV is not installed). ``pipeline_seconds`` > 0 adds the joint_state ->
+    estimate latency over Zenoh on the same recording (:mod:`graspstate.cli.bench_pipeline`),
+    that long at each joint rate."""
     fx = palm_grasp(hand, obj)
     out: dict[str, Any] = {"hand": hand.name, "nq": hand.nq, "object": obj.name,
                            "pieces": len(obj.pieces),
@@ -325,7 +330,12 @@ def run_bench(hand: HandModel, obj: ObjectModel, steps: int, recording: Path | N
         out["late_features"] = time_late_feature_fusion(tag_recording)
         if importlib.util.find_spec("mujoco") is not None:
             out["extracted_features"] = time_feature_extraction(tag_recording)
-    out["targets"] = {"step_p99_us": 1000.0, "replay_x_real_time": 20.0, "apriltag_ms": 15.0}
+    if pipeline_seconds > 0 and tag_recording.exists():
+        from graspstate.cli.bench_pipeline import pipeline_latency
+
+        out["pipeline"] = pipeline_latency(tag_recording, seconds=pipeline_seconds)
+    out["targets"] = {"step_p99_us": 1000.0, "replay_x_real_time": 20.0, "apriltag_ms": 15.0,
+                      "pipeline_p99_ms": 3.0}
     return out
 
 
@@ -344,6 +354,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--recordings", type=Path, default=None,
                         help="folder of default recordings (default: $GRASPSTATE_RECORDINGS, "
                              "else ./recordings)")
+    parser.add_argument("--pipeline-seconds", type=float, default=8.0, metavar="S",
+                        help="seconds of joint states at each rate (200 Hz, 1 kHz) for the "
+                             "latency over Zenoh through kinematics, torque and fusion as "
+                             "processes; 0 skips it (default: %(default)s)")
 
 
 def format_report(r: dict[str, Any]) -> str:
@@ -381,10 +395,16 @@ def format_report(r: dict[str, Any]) -> str:
         lines.append(f"late feature set ({lf['latency_ms']:.0f} ms, {lf['sets']} sets, "
                      f"{lf['replayed_mean']} events re-run each): median {lf['median_ms']:.2f} "
                      f"ms, p99 {lf['p99_ms']:.2f} ms")
+    pl = r.get("pipeline")
+    if pl is not None:
+        from graspstate.cli.bench_pipeline import format_rows
+
+        lines += format_rows(pl)
     t = r["targets"]
     lines.append(f"targets: step p99 <= {t['step_p99_us']:.0f} us, replay >= "
                  f"{t['replay_x_real_time']:.0f}x real time, AprilTag <= "
-                 f"{t.get('apriltag_ms', 15.0):.0f} ms per image")
+                 f"{t.get('apriltag_ms', 15.0):.0f} ms per image, joint_state -> estimate "
+                 f"over Zenoh p99 <= {t.get('pipeline_p99_ms', 3.0):.0f} ms")
     return "\n".join(lines)
 
 
@@ -397,7 +417,7 @@ def run(args: argparse.Namespace) -> int:
                                    else resolve_hand_urdf(args.hand, files_first=True))
         obj = ObjectModel.load(args.object)
         report = run_bench(hand, obj, args.steps, args.recording, args.apriltag_recording,
-                           args.recordings)
+                           args.recordings, args.pipeline_seconds)
     except (RecordingError, ValueError, OSError) as exc:
         print(f"graspstate bench: {exc}".replace("\n", " "), file=sys.stderr)
         return 2

@@ -238,6 +238,14 @@ def run_pipeline(launch_file: Path, paths: list[Path], out_dir: Path, *,
         t_play = time.perf_counter()
         session = transport.open_session(transport.transport_args(
             connect=[launcher.endpoint], namespace=graph.namespace))
+        seen: dict[str, list[messages.ServiceStatus]] = {}
+
+        def on_status(sample: zenoh.Sample) -> None:
+            st = messages.decode(messages.ServiceStatus, sample.payload.to_bytes())
+            if st.rate_hz > 0:  # a second in which it handled something
+                seen.setdefault(st.node, []).append(st)
+
+        status_sub = session.declare_subscriber(f"{graph.namespace}/status/*", on_status)
         try:
             for path in paths:
                 with Progress(f"pipeline {path.name}", total=10) as bar:
@@ -252,11 +260,12 @@ def run_pipeline(launch_file: Path, paths: list[Path], out_dir: Path, *,
                         raise PipelineError(f"{path.name}: {exc} (logs in "
                                             f"{launcher.log_dir})") from None
         finally:
+            status_sub.undeclare()
             session.close()
         play_s = time.perf_counter() - t_play
         own_share = (time.process_time() - own0) / play_s if play_s > 0 else None
         time.sleep(1.1)  # one more status from every node, with the last counts
-        info = _pipeline_info(launcher, cpu0, play_s)
+        info = _pipeline_info(launcher, cpu0, play_s, seen)
     finally:
         launcher.stop()
     info.update({"launch": str(launch_file), "host": host, "wall_s": time.perf_counter() - t0,
@@ -265,20 +274,25 @@ def run_pipeline(launch_file: Path, paths: list[Path], out_dir: Path, *,
 
 
 def _pipeline_info(launcher: Any, cpu0: dict[str, float | None], play_s: float,
-                   ) -> dict[str, Any]:
+                   seen: dict[str, list[messages.ServiceStatus]]) -> dict[str, Any]:
+    """Each node's counts (its last status), latency over the play (the median of its
+    per-second medians, the largest of its per-second p99s: ms, receipt to output) and CPU
+    share (CPU seconds over the play's wall seconds)."""
     nodes = []
     for node_id, info in launcher.status().items():
         st = info.status
         cpu1 = _cpu_seconds(info.pid)
         c0 = cpu0.get(node_id)
+        busy = seen.get(node_id, [])
         nodes.append({
             "id": node_id, "service": info.service, "host": info.host, "pid": info.pid,
             "state": info.state, "restarts": info.restarts,
             "received": sum(st.received.values()) if st else 0,
             "sent": sum(st.sent.values()) if st else 0,
             "rejected": dict(st.rejected) if st else {},
-            "latency_median_ms": st.latency_median_ms if st else 0.0,
-            "latency_p99_ms": st.latency_p99_ms if st else 0.0,
+            "latency_median_ms": float(np.median([x.latency_median_ms for x in busy]))
+            if busy else 0.0,
+            "latency_p99_ms": max((x.latency_p99_ms for x in busy), default=0.0),
             "cpu_share": (None if cpu1 is None or c0 is None or play_s <= 0
                           else round((cpu1 - c0) / play_s, 3)),
         })
