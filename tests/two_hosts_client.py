@@ -39,8 +39,8 @@ import zenoh
 from graspstate.common import messages, transport
 
 
-def _session(connect: str, namespace: str) -> zenoh.Session:
-    return transport.open_session(transport.transport_args(connect=[connect],
+def _session(connect: str, namespace: str, mode: str = "peer") -> zenoh.Session:
+    return transport.open_session(transport.transport_args(connect=[connect], mode=mode,
                                                            namespace=namespace))
 
 
@@ -57,7 +57,7 @@ def play(args: argparse.Namespace) -> dict[str, Any]:
     from graspstate.common.launch_graph import load_graph
 
     graph = load_graph(args.launch)
-    session = _session(args.connect, graph.namespace)
+    session = _session(args.connect, graph.namespace, args.mode)
     try:
         missing, waited = _wait_tokens(session, graph.namespace, args.wait_for, args.timeout)
         out: dict[str, Any] = {"missing": missing, "wait_s": round(waited, 2)}
@@ -84,7 +84,7 @@ def latency(args: argparse.Namespace) -> dict[str, Any]:
         jss = [r.message for r in reader.messages(keys=["hand/joint_state"])]
     if not isinstance(scene, messages.SceneInit) or not jss:
         raise SystemExit(f"{args.recording}: needs a SceneInit and joint states")
-    session = _session(args.connect, args.namespace)
+    session = _session(args.connect, args.namespace, args.mode)
     try:
         missing, _ = _wait_tokens(session, args.namespace, args.wait_for, args.timeout)
         if missing:
@@ -172,6 +172,7 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("play", help="wait for the nodes, play a recording, print the scores")
     p.add_argument("--connect", required=True)
+    p.add_argument("--mode", choices=("peer", "client"), default="peer")
     p.add_argument("--launch", required=True, type=Path)
     p.add_argument("--recording", required=True, type=Path)
     p.add_argument("--out", required=True, type=Path)
@@ -179,6 +180,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--timeout", type=float, default=60.0)
     q = sub.add_parser("latency", help="joint_state -> estimate latency at RATE")
     q.add_argument("--connect", required=True)
+    q.add_argument("--mode", choices=("peer", "client"), default="peer",
+                   help="Zenoh mode (a client reaches everything through the router it connects "
+                        "to; a peer also connects to the peers the router names)")
     q.add_argument("--namespace", default=transport.DEFAULT_NAMESPACE)
     q.add_argument("--recording", required=True, type=Path)
     q.add_argument("--rate", type=float, action="append", default=None, metavar="HZ")

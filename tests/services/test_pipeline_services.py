@@ -183,14 +183,19 @@ def _feed_joint_states(pipeline: Pipeline, ketchup: Recorded, node: str,
                        scene: messages.SceneInit | None = None) -> None:
     """Publish the scene and the joint states in lockstep with ``node``'s progress (and the
     images, each before the first joint state after it)."""
-    key = f"{NS}/hand/joint_state"
-    progress = Collector(pipeline.router, f"{NS}/progress/{node}", messages.Progress)
+    key, scene_key = f"{NS}/hand/joint_state", f"{NS}/scene/init"
+    nodes = [node, "vision"] if with_images else [node]
+    progress = {n: Collector(pipeline.router, f"{NS}/progress/{n}", messages.Progress)
+                for n in nodes}
     pubs = {k: transport.declare_publisher(pipeline.router, f"{NS}/{k}", block=True)
             for k in ("scene/init", "hand/joint_state", "camera/image", "camera/info")}
-    time.sleep(0.3)  # publishers matched
+    for c in progress.values():  # the counts before this feed (reported every status period)
+        c.wait(lambda items: bool(items), 5.0)
+    scenes = {n: c.items[-1].handled.get(scene_key, 0) for n, c in progress.items()}
     pubs["scene/init"].put(messages.encode(scene or ketchup.scene))
-    progress.wait(lambda items: bool(items))  # the scene handled: the counts before this feed
-    base = progress.items[-1].handled.get(key, 0)
+    for n, c in progress.items():  # a barrier: the run started before any of its data goes out
+        c.wait(lambda items, n=n: items[-1].handled.get(scene_key, 0) > scenes[n])  # type: ignore[misc]
+    base = progress[node].items[-1].handled.get(key, 0)
     images = list(ketchup.images) if with_images else []
     for i, js in enumerate(jss):
         while images and images[0][1].stamp_ns <= js.stamp_ns:
@@ -198,8 +203,9 @@ def _feed_joint_states(pipeline: Pipeline, ketchup: Recorded, node: str,
             pubs[k.removeprefix(f"{NS}/")].put(messages.encode(msg))
         pubs["hand/joint_state"].put(messages.encode(js))
         n = base + i + 1
-        progress.wait(lambda items, n=n: items[-1].handled.get(key, 0) >= n)  # type: ignore[misc]
-    progress.close()
+        progress[node].wait(lambda items, n=n: items[-1].handled.get(key, 0) >= n)  # type: ignore[misc]
+    for c in progress.values():
+        c.close()
     for p in pubs.values():
         p.undeclare()
 
@@ -296,7 +302,11 @@ def test_vision_and_fusion_fuse_tags_late_and_republish_corrected(pipeline: Pipe
     final = last[jss[-1].stamp_ns]
     state = ekf.state
     assert state is not None
-    assert np.allclose(final.X_PO.matrix(), state.X_PO, atol=1e-9)
+    status = Collector(pipeline.router, f"{NS}/status/fusion-tag", messages.ServiceStatus)
+    status.wait(lambda items: bool(items), 5.0)
+    assert np.allclose(final.X_PO.matrix(), state.X_PO, atol=1e-9), (
+        status.items[-1].rejected, final.features_fused, ekf.stats)
+    status.close()
     estimates.close()
     features.close()
 

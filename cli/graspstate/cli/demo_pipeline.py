@@ -25,6 +25,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import numpy as np
 import zenoh
 
@@ -43,16 +44,29 @@ PACE_WINDOW_S = 0.25  # recorded seconds a node may lag behind the replay
 PACED_SERVICES = ("fusion", "vision")
 
 
+class _ScoredEstimate(msgspec.Struct, tag="GraspEstimate"):
+    """The fields of a GraspEstimate that scoring reads (decoding only these is ~10x faster)."""
+
+    stamp_ns: int
+    mode: str
+    X_PO: messages.Pose
+    pose_covariance: list[float]
+    flags: list[str] = []
+
+
+_score_view = msgspec.msgpack.Decoder(_ScoredEstimate)
+
+
 @dataclass
 class _Collected:
     """The estimates of one recording, per mode: the last one published for each stamp."""
 
-    by_mode: dict[str, dict[int, GraspEstimate]] = field(default_factory=dict)
+    by_mode: dict[str, dict[int, _ScoredEstimate]] = field(default_factory=dict)
     count: int = 0
     corrected: int = 0
     lock: threading.Lock = field(default_factory=threading.Lock)
 
-    def add(self, est: GraspEstimate) -> None:
+    def add(self, est: _ScoredEstimate) -> None:
         with self.lock:
             self.by_mode.setdefault(est.mode, {})[est.stamp_ns] = est
             self.count += 1
@@ -90,11 +104,14 @@ def play_recording(session: zenoh.Session, namespace: str, path: Path, nodes: li
     write_lock = threading.Lock()
 
     def on_estimate(sample: zenoh.Sample) -> None:
+        # Only what scoring reads, without the full message's checks (the file keeps the bytes
+        # as published; `graspstate info` / eval decode them in full).
         data = sample.payload.to_bytes()
-        est = messages.decode(GraspEstimate, data)
+        est = _score_view.decode(data)
         collected.add(est)
         with write_lock:
-            writer.write(f"{namespace}/eval/{est.mode}/estimate", est)
+            writer.write_raw(f"{namespace}/eval/{est.mode}/estimate", data, est.stamp_ns,
+                             GraspEstimate)
 
     def on_node_progress(node: str) -> Callable[[zenoh.Sample], None]:
         def on_sample(sample: zenoh.Sample) -> None:
@@ -113,6 +130,7 @@ def play_recording(session: zenoh.Session, namespace: str, path: Path, nodes: li
     try:
         _wait_matched(list(pubs.values()))
         first = last = None
+        free_until, window_ns = -1, round(window_s * 1e9)  # times up to free_until go unchecked
         js_info = {c.key: c for c in reader.channels()}[find_key(keys, "hand/joint_state", path)]
         span = max(1, js_info.last_ns - js_info.first_ns)
         for rec in reader.messages(keys=[*sensor, gt_key], decode=False):
@@ -121,13 +139,19 @@ def play_recording(session: zenoh.Session, namespace: str, path: Path, nodes: li
                 truth.append(gt.stamp_ns, gt.X_PO.matrix())
                 continue
             t = rec.stamp_ns
-            pacer.wait(t, first_timeout_s=60.0, stall_timeout_s=stall_timeout_s)
+            if t > free_until:
+                pacer.wait(t, first_timeout_s=60.0, stall_timeout_s=stall_timeout_s)
+                # Up to here later messages need no check: what was published is handled far
+                # enough (clear_until), and what comes next is stamped at or after t.
+                bound = pacer.clear_until()
+                free_until = min(t + window_ns - 1, bound if bound is not None else t + window_ns)
             pacer.published(targets[rec.key], t)
             pubs[rec.key].put(rec.data)
             if rec.key == scene_key:
                 # A barrier: samples of different keys may be delivered in another order than
                 # they were put, and a joint state before its run's SceneInit is rejected.
                 pacer.wait(None, first_timeout_s=60.0, stall_timeout_s=stall_timeout_s)
+                free_until = -1
             first = t if first is None else first
             last = t
             if on_progress is not None:

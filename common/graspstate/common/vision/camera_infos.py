@@ -17,18 +17,24 @@ from graspstate.common.vision.camera import PinholeCamera
 class CameraInfos:
     """Per camera, the infos of the last ``history_s`` seconds, in stamp order."""
 
-    def __init__(self, history_s: float = 2.0) -> None:
+    def __init__(self, history_s: float = 2.0, restart_s: float = 1.0) -> None:
         self.history_s = history_s
+        self.restart_s = restart_s  # a stamp this far back is a new clock, not a late sample
         self._infos: dict[str, deque[CameraInfo]] = {}
 
     def __len__(self) -> int:
         return len(self._infos)
 
     def add(self, camera_id: str, info: CameraInfo) -> bool:
-        """Keep ``info``; False (nothing kept) when it is not newer than the camera's newest."""
+        """Keep ``info``; False (nothing kept) when it is not newer than the camera's newest.
+        An info more than ``restart_s`` older than the newest starts the camera's history again
+        (its clock restarted, e.g. the next recording of a replay), rather than being rejected
+        as out of order."""
         infos = self._infos.setdefault(camera_id, deque())
         if infos and info.stamp_ns <= infos[-1].stamp_ns:
-            return False
+            if infos[-1].stamp_ns - info.stamp_ns <= self.restart_s * 1e9:
+                return False
+            infos.clear()
         infos.append(info)
         horizon = info.stamp_ns - round(self.history_s * 1e9)
         while len(infos) > 1 and infos[1].stamp_ns <= horizon:

@@ -112,8 +112,9 @@ class FusionCore:
             filt = GraspEKF(hand, obj, scene, self.mode, self.config, contacts=source,
                             contact_messages=self.contact_messages)
         self.run = _Run(scene, hand, obj, filt)
-        self._cameras.keep_since(scene.stamp_ns)  # an info may have overtaken the SceneInit
-        self._pending.clear()
+        # An info or a feature set of the new run may have overtaken its SceneInit.
+        self._cameras.keep_since(scene.stamp_ns)
+        self._pending = [fs for fs in self._pending if fs.stamp_ns >= scene.stamp_ns]
         self.runs += 1
         early, self._early = [js for js in self._early if js.stamp_ns >= scene.stamp_ns], deque(
             maxlen=self.max_early)

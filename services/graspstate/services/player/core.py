@@ -305,6 +305,29 @@ class ProgressPacer:
         with self._cond:
             return self._blocked(time_ns) or None
 
+    def clear_until(self) -> int | None:
+        """The latest recorded time (ns) that may go out now without waiting, given what was
+        published so far: the earliest first-unhandled message over the nodes and the keys
+        they cover, plus the window, less 1 ns. None when nothing is unhandled; a very negative
+        time while a node has not reported. A replay calls :meth:`wait` only for messages
+        after it, which saves the check per message."""
+        bound: int | None = None
+        with self._cond:
+            for state in self._nodes.values():
+                if state.last_s is None:
+                    return -(1 << 62)
+                for key, times in self._times.items():
+                    if not self._covers(state, key):
+                        continue
+                    done = state.handled.get(key, 0) - state.base.get(key, 0)
+                    first = done - self._before.get(key, 0)  # first unhandled of this pass
+                    if first < 0:
+                        return -(1 << 62)
+                    if first < len(times):
+                        u = times[first] + self._window_ns - 1
+                        bound = u if bound is None else min(bound, u)
+        return bound
+
     def pending(self, node: str, time_ns: int | None = None) -> dict[str, tuple[int, int]]:
         """What ``node`` still has to handle before a message of recorded time ``time_ns`` may
         go out: key -> (handled, published up to ``time_ns - window``); counts from the pacer's
