@@ -8,8 +8,10 @@ stamp (both clocks are the bench's ``time.perf_counter``): what a controller on 
 waits. At 1 kHz the recorded joint states are re-stamped 1 ms apart (the recorded motion played
 five times as fast); the fusion rate stays the configured one in sensor time.
 
-Reported per rate: median, p99 and max latency (ms), the estimates received of those sent, and
-the share of fusion steps (estimates not flagged ``predicted``), whose queries dominate the tail.
+Reported per rate: median, p99 and max latency (ms), the estimates received of those sent, the
+fusion steps among them (estimates not flagged ``predicted``: predict, contact queries, update),
+whose IEKF iterations make the tail, and the latency of the predicted steps alone (no query:
+transport plus a prediction).
 """
 
 from __future__ import annotations
@@ -134,13 +136,16 @@ def _one_rate(router: zenoh.Session, scene: messages.SceneInit, jss: list[Any], 
     pub.undeclare()
     pub_scene.undeclare()
     with lock:
-        lat = np.array([got[s][0] - t for s, t in sent_at.items() if s in got])
-        fused = sum(1 for s in sent_at if s in got and not got[s][1])
-        received = len([s for s in sent_at if s in got])
+        pairs = [(got[s][0] - t, got[s][1]) for s, t in sent_at.items() if s in got]
+    lat = np.array([v for v, _ in pairs])
+    predicted = np.array([v for v, was_predicted in pairs if was_predicted])
+    fused = len(pairs) - len(predicted)
     stats = latency_stats(lat.tolist(), unit="ms", digits=3) if len(lat) else {}
-    return {"rate_hz": rate_hz, "sent": n, "received": received, "fusion_steps": fused,
+    pred = latency_stats(predicted.tolist(), unit="ms", digits=3) if len(predicted) else {}
+    return {"rate_hz": rate_hz, "sent": n, "received": len(pairs), "fusion_steps": fused,
             **{f"latency_{k}": v for k, v in stats.items()},
-            "latency_max_ms": round(float(lat.max()) * 1e3, 3) if len(lat) else None}
+            "latency_max_ms": round(float(lat.max()) * 1e3, 3) if len(lat) else None,
+            **{f"predicted_latency_{k}": v for k, v in pred.items()}}
 
 
 def format_rows(result: dict[str, Any]) -> list[str]:
@@ -152,5 +157,7 @@ def format_rows(result: dict[str, Any]) -> list[str]:
         lines.append(f"  {r['rate_hz']:6.0f} Hz: median {r.get('latency_median_ms', nan):.2f} ms,"
                      f" p99 {r.get('latency_p99_ms', nan):.2f} ms, max "
                      f"{r.get('latency_max_ms') or nan:.2f} ms; {r['received']}/{r['sent']}"
-                     f" estimates, {r['fusion_steps']} fusion steps")
+                     f" estimates, {r['fusion_steps']} fusion steps; predicted steps only: "
+                     f"median {r.get('predicted_latency_median_ms', nan):.2f} ms, p99 "
+                     f"{r.get('predicted_latency_p99_ms', nan):.2f} ms")
     return lines

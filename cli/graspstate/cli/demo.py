@@ -24,6 +24,7 @@ import argparse
 import importlib.util
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -65,7 +66,7 @@ def _shipped(folder: Path) -> list[Path]:
     return [p for p in (folder / f"{n}.mcap" for n in SHIPPED) if p.exists()]
 
 
-def _camera_frame(path: Path, out: Path) -> Path | None:
+def _camera_frame(path: Path, out: Path, estimates: Path | None = None) -> Path | None:
     """The recording's camera frame at 10 s with the detected tag corners and the projected
     outlines of each mode's estimate and of the truth (``OUT/<stem>_frame.png``), or None
     (logged) without the foxglove and vision extras or without an image by then."""
@@ -75,7 +76,7 @@ def _camera_frame(path: Path, out: Path) -> Path | None:
     from graspstate.services.foxglove.snapshot import snapshot
 
     try:
-        png, _ = snapshot(path)
+        png, _ = snapshot(path, estimates_file=estimates)
     except ValueError as exc:
         log.warning("no camera frame for %s: %s", path.name, exc)
         return None
@@ -101,6 +102,14 @@ def run(args: argparse.Namespace) -> int:
         except (RecordingError, OSError) as exc:
             return _fail(str(exc))
     args.out.mkdir(parents=True, exist_ok=True)
+    figures = _FigureWorker(args.out, pipeline=not args.in_process)
+    try:
+        return _run(args, paths, figures)
+    finally:
+        figures.close()
+
+
+def _run(args: argparse.Namespace, paths: list[Path], figures: _FigureWorker) -> int:
     pipeline: dict[str, Any] | None = None
     in_process: list[RecordingResult] | None = None
     try:
@@ -112,12 +121,13 @@ def run(args: argparse.Namespace) -> int:
                 modes = [Mode.parse(m) for m in fusion_modes(load_graph(args.launch))]
             except LaunchError as exc:
                 return _fail(str(exc))
-            results = _in_process(paths, modes)
+            results = _in_process(paths, modes, on_result=figures.submit)
         else:
             from graspstate.cli.demo_pipeline import PipelineError, run_pipeline
 
             try:
-                results, pipeline = run_pipeline(args.launch, paths, args.out, port=args.port)
+                results, pipeline = run_pipeline(args.launch, paths, args.out, port=args.port,
+                                                 on_result=figures.submit)
             except PipelineError as exc:
                 print(f"graspstate demo: {exc}", file=sys.stderr)
                 return 1
@@ -125,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
                 in_process = _in_process(paths, [Mode.parse(r.mode) for r in results[0].results])
     except (RecordingError, MessageError, OSError, ValueError) as exc:
         return _fail(str(exc))
-    report = _report(results, args.out, pipeline, quiet=args.json)
+    report = _report(results, args.out, pipeline, quiet=args.json, figures=figures)
     comparison = None if in_process is None else _compare(results, in_process)
     if args.json:
         out: dict[str, Any] = {"recordings": [r.to_json() for r in results],
@@ -146,11 +156,15 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _in_process(paths: list[Path], modes: list[Mode]) -> list[RecordingResult]:
+def _in_process(paths: list[Path], modes: list[Mode],
+                on_result: Callable[[RecordingResult], None] | None = None,
+                ) -> list[RecordingResult]:
     out = []
     with Progress("in-process eval", total=len(paths)) as bar:
         for path in paths:
             out.append(evaluate_recording(path, modes))
+            if on_result is not None:
+                on_result(out[-1])
             bar.advance(detail=path.name)
     return out
 
@@ -174,37 +188,72 @@ def _compare(pipeline: list[RecordingResult], in_process: list[RecordingResult],
     return {"max_abs_diff": worst, "rows": rows}
 
 
+def _figures(result: RecordingResult, out: Path, published: Path | None) -> list[str]:
+    """The report lines of one recording's pictures: its error plot (with matplotlib) and its
+    camera frame (with the estimates of ``published``, else run in-process). Runs in a worker
+    process while the pipeline plays the next recording."""
+    lines: list[str] = []
+    if importlib.util.find_spec("matplotlib") is not None:
+        from graspstate.cli.plots import save_run_plot
+
+        plot = save_run_plot(result, out, title=f"{result.scenario}: estimate vs ground truth")
+        lines += [f"![errors]({plot.name})", ""]
+    frame = _camera_frame(Path(result.recording), out, published)
+    if frame is not None:
+        lines += [f"![camera frame with the tag corners and the outlines of the estimates "
+                  f"and of the truth]({frame.name})", ""]
+    return lines
+
+
+class _FigureWorker:
+    """One process making the pictures of each recording as soon as its results exist (it
+    uses the core the pipeline leaves idle); ``lines(i)`` waits for recording i's."""
+
+    def __init__(self, out: Path, pipeline: bool) -> None:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        self.out, self.pipeline = out, pipeline
+        # spawn, not fork: this process holds Zenoh's threads
+        self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
+        self._futures: list[Any] = []
+
+    def submit(self, result: RecordingResult) -> None:
+        published = self.out / f"{Path(result.recording).stem}-pipeline.mcap"
+        use = published if self.pipeline and published.exists() else None
+        self._futures.append(self._pool.submit(_figures, result, self.out, use))
+
+    def lines(self, i: int) -> list[str]:
+        return list(self._futures[i].result())
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
 def _report(results: list[RecordingResult], out: Path, pipeline: dict[str, Any] | None,
-            quiet: bool) -> Path:
+            quiet: bool, figures: _FigureWorker) -> Path:
     from graspstate.cli.eval import format_table
 
-    plots = importlib.util.find_spec("matplotlib") is not None
-    if not plots:
+    if importlib.util.find_spec("matplotlib") is None:
         log.warning("matplotlib is not installed (the plots extra): the report has no plots")
     lines = ["# graspstate demo report", ""]
     if pipeline is not None:
         lines += ["Run through the pipeline: every stage its own process over Zenoh "
-                  f"({pipeline['launch']}).", "", "| node | service | pid | in | out | latency "
-                  "median / p99 (ms) | CPU share |", "|---|---|---|---|---|---|---|"]
+                  f"({pipeline['launch']}). Latency: receipt to output during the paced replay "
+                  "(queueing included), the median of the per-second medians and the largest "
+                  "per-second p99.", "",
+                  "| node | service | pid | in | out | latency median / p99 (ms) | CPU share |",
+                  "|---|---|---|---|---|---|---|"]
         for n in pipeline["nodes"]:
             lines.append(f"| {n['id']} | {n['service']} | {n['pid']} | {n['received']} | "
                          f"{n['sent']} | {n['latency_median_ms']:.2f} / "
                          f"{n['latency_p99_ms']:.2f} | {_share(n['cpu_share'])} |")
         lines.append("")
-    for result in results:
+    for i, result in enumerate(results):
         table = format_table(result)
         if not quiet:
             print(table + "\n", flush=True)
-        lines += [f"## {result.scenario}", "", "```", table, "```", ""]
-        if plots:
-            from graspstate.cli.plots import save_run_plot
-
-            plot = save_run_plot(result, out, title=f"{result.scenario}: estimate vs ground truth")
-            lines += [f"![errors]({plot.name})", ""]
-        frame = _camera_frame(Path(result.recording), out)
-        if frame is not None:
-            lines += [f"![camera frame with the tag corners and the outlines of the estimates "
-                      f"and of the truth]({frame.name})", ""]
+        lines += [f"## {result.scenario}", "", "```", table, "```", "", *figures.lines(i)]
     report = out / "report.md"
     report.write_text("\n".join(lines))
     return report

@@ -4,8 +4,9 @@
 one process per node, a Zenoh router on the host's endpoint), then for each recording:
 
 1. publishes its sensor keys (``scene/init``, ``hand/joint_state``, ``camera/info``,
-   ``camera/image``: what a driver publishes; never the truth) in stamp order, paced by the
-   nodes' progress (:class:`~graspstate.services.player.core.ProgressPacer`: no node falls more
+   ``camera/image``: what a driver publishes; never the truth) in stamp order, the camera's
+   ``window + CAMERA_LEAD_S`` early, paced by the nodes'
+   progress (:class:`~graspstate.services.player.core.ProgressPacer`: no node falls more
    than the window behind, nothing is dropped, as fast as the pipeline goes);
 2. collects every ``fusion/estimate`` (one stream per fusion node, told apart by ``mode``), keeps
    for each stamp the last one published (a ``corrected`` estimate replaces the one first
@@ -42,6 +43,10 @@ log = get_logger("demo.pipeline")
 SENSOR_KEYS = ("scene/init", "hand/joint_state", "camera/info", "camera/image")
 PACE_WINDOW_S = 0.25  # recorded seconds a node may lag behind the replay
 PACED_SERVICES = ("fusion", "vision")
+# Camera messages go out this much (beyond the window) ahead of the joint states of their time:
+# vision's sets then reach fusion before fusion passes their capture time, so no rollback is
+# needed (results do not depend on it: sets are fused at their capture time either way).
+CAMERA_LEAD_S = 0.05
 
 
 class _ScoredEstimate(msgspec.Struct, tag="GraspEstimate"):
@@ -133,12 +138,17 @@ def play_recording(session: zenoh.Session, namespace: str, path: Path, nodes: li
         free_until, window_ns = -1, round(window_s * 1e9)  # times up to free_until go unchecked
         js_info = {c.key: c for c in reader.channels()}[find_key(keys, "hand/joint_state", path)]
         span = max(1, js_info.last_ns - js_info.first_ns)
-        for rec in reader.messages(keys=[*sensor, gt_key], decode=False):
+        lead_ns = window_ns + round(CAMERA_LEAD_S * 1e9)
+        queue = []  # (emission time, file order, message): camera keys lead_ns early
+        for i, rec in enumerate(reader.messages(keys=[*sensor, gt_key], decode=False)):
             if rec.key == gt_key:
                 gt = messages.decode(GroundTruth, rec.data)
                 truth.append(gt.stamp_ns, gt.X_PO.matrix())
                 continue
-            t = rec.stamp_ns
+            camera = rec.key.endswith(("camera/image", "camera/info"))
+            queue.append((rec.stamp_ns - (lead_ns if camera else 0), i, rec))
+        queue.sort(key=lambda item: item[:2])
+        for t, _, rec in queue:
             if t > free_until:
                 pacer.wait(t, first_timeout_s=60.0, stall_timeout_s=stall_timeout_s)
                 # Up to here later messages need no check: what was published is handled far
@@ -152,8 +162,8 @@ def play_recording(session: zenoh.Session, namespace: str, path: Path, nodes: li
                 # they were put, and a joint state before its run's SceneInit is rejected.
                 pacer.wait(None, first_timeout_s=60.0, stall_timeout_s=stall_timeout_s)
                 free_until = -1
-            first = t if first is None else first
-            last = t
+            first = rec.stamp_ns if first is None else min(first, rec.stamp_ns)
+            last = rec.stamp_ns if last is None else max(last, rec.stamp_ns)
             if on_progress is not None:
                 on_progress(min(1.0, max(0.0, (t - js_info.first_ns) / span)))
         pacer.wait(None, first_timeout_s=60.0, stall_timeout_s=stall_timeout_s)
@@ -222,9 +232,11 @@ def _cpu_seconds(pid: int | None) -> float | None:
 
 def run_pipeline(launch_file: Path, paths: list[Path], out_dir: Path, *,
                  port: int | None = None, host: str | None = None,
+                 on_result: Callable[[RecordingResult], None] | None = None,
                  ) -> tuple[list[RecordingResult], dict[str, Any]]:
     """Launch ``launch_file``'s host (default: its only one), play every recording through it,
-    stop it; the results and the ``pipeline`` object of the demo's JSON."""
+    stop it; the results and the ``pipeline`` object of the demo's JSON. ``on_result`` gets
+    each recording's result as soon as it is scored."""
     from graspstate.cli.launch import Launcher, LaunchStartError
     from graspstate.common.launch_graph import LaunchError, load_graph
     from graspstate.common.progress import Progress
@@ -280,6 +292,8 @@ def run_pipeline(launch_file: Path, paths: list[Path], out_dir: Path, *,
                     try:
                         results.append(play_recording(session, graph.namespace, path, nodes,
                                                       out_dir, on_progress=on_progress))
+                        if on_result is not None:
+                            on_result(results[-1])
                     except PaceError as exc:
                         raise PipelineError(f"{path.name}: {exc} (logs in "
                                             f"{launcher.log_dir})") from None

@@ -33,13 +33,20 @@ log = get_logger("foxglove.snapshot")
 
 
 def snapshot(path: Path | str, time_s: float = 10.0,
-             modes: tuple[Mode, ...] = DEFAULT_MODES) -> tuple[bytes, str]:
+             modes: tuple[Mode, ...] = DEFAULT_MODES,
+             estimates_file: Path | str | None = None) -> tuple[bytes, str]:
     """The annotated PNG of the last image at or before ``time_s`` s (after the first joint
-    state) of ``path``, and its caption. ValueError if there is no image by then."""
+    state) of ``path``, and its caption. The estimates drawn: those recorded in ``path``, else
+    those of ``estimates_file`` (e.g. what a pipeline published), else ``modes`` run in-process.
+    ValueError if there is no image by then."""
     reader = RecordingReader(path)
     cut = offline.end_ns(reader, time_s)
-    estimates = ([] if offline.estimate_keys(reader)
-                 else offline.run_estimates(path, modes, duration_s=time_s))
+    if offline.estimate_keys(reader):
+        estimates: offline.Estimates = []
+    elif estimates_file is not None:
+        estimates = offline.read_estimates(estimates_file, cut)
+    else:
+        estimates = offline.run_estimates(path, modes, duration_s=time_s)
     bridge = Bridge()  # no tag detection on the images before the one drawn
     last: tuple[str, Image] | None = None
     scenario = Path(path).stem
