@@ -18,6 +18,14 @@ the first estimate with that stamp, per mode (``time.perf_counter`` of this proc
 
     python -m tests.two_hosts_client latency --connect tcp/127.0.0.1:7447 \\
         --recording recordings/ketchup.mcap --rate 200 --rate 1000 --seconds 5
+
+Per mode: median, p99 and max (ms) of all estimates, of the fusion steps (``fused``: those that
+asked kinematics and torque) and of the predictions; ``--dump PREFIX`` writes each estimate's
+latency. Connect to the router of the namespace the client runs in (its launcher's, as a driver
+on that PC would). A client reaching the *other* PC's router must be ``--mode client``: a peer is
+told the nodes' own (random-port) endpoints there and expects to reach them directly, so where
+only the router's port is reachable (a firewall; the relay of ``tests/netns.py``) it receives
+nothing.
 """
 
 from __future__ import annotations

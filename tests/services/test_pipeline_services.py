@@ -202,8 +202,8 @@ def _feed_joint_states(pipeline: Pipeline, ketchup: Recorded, node: str,
             k, msg = images.pop(0)
             pubs[k.removeprefix(f"{NS}/")].put(messages.encode(msg))
         pubs["hand/joint_state"].put(messages.encode(js))
-        n = base + i + 1
-        progress[node].wait(lambda items, n=n: items[-1].handled.get(key, 0) >= n)  # type: ignore[misc]
+        count = base + i + 1
+        progress[node].wait(lambda items, c=count: items[-1].handled.get(key, 0) >= c)  # type: ignore[misc]
     for c in progress.values():
         c.close()
     for p in pubs.values():

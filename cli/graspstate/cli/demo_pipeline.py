@@ -91,6 +91,7 @@ def paced_nodes(graph: LaunchGraph) -> list[str]:
 
 def play_recording(session: zenoh.Session, namespace: str, path: Path, nodes: list[str],
                    out_dir: Path, *, window_s: float = PACE_WINDOW_S,
+                   modes: list[str] | None = None,
                    stall_timeout_s: float = 60.0,
                    on_progress: Callable[[float], None] | None = None) -> RecordingResult:
     """Play ``path`` through the running pipeline and score what fusion published."""
@@ -186,6 +187,8 @@ def play_recording(session: zenoh.Session, namespace: str, path: Path, nodes: li
     log.info("%s: %d estimates (%d corrected) in %.1f s", path.name, collected.count,
              collected.corrected, wall)
     duration = 0.0 if first is None or last is None else (last - first) * 1e-9
+    if modes is not None:  # the launch file's order, not the order the first estimates came in
+        results.sort(key=lambda r: modes.index(r.mode) if r.mode in modes else len(modes))
     return RecordingResult(str(path), scene.scenario, duration, tuple(results))
 
 
@@ -291,7 +294,8 @@ def run_pipeline(launch_file: Path, paths: list[Path], out_dir: Path, *,
                             bar.advance(tenths - bar.done)
                     try:
                         results.append(play_recording(session, graph.namespace, path, nodes,
-                                                      out_dir, on_progress=on_progress))
+                                                      out_dir, on_progress=on_progress,
+                                                      modes=fusion_modes(graph)))
                         if on_result is not None:
                             on_result(results[-1])
                     except PaceError as exc:
