@@ -2,8 +2,12 @@
 #   robot PC:   graspstate launch launch/two-pcs.yaml --host robot
 #   vision PC:  graspstate launch launch/two-pcs.yaml --host vision
 # Each launcher runs a Zenoh router; the vision PC's router connects to the robot PC's, and each
-# PC's nodes connect to their own. The robot driver (or a player) connects to the robot PC's
-# router, tcp/ROBOT_IP:7447; the camera driver to either.
+# PC's nodes connect to their own. A client (robot driver, player, camera driver, controller)
+# connects to its own PC's router, tcp/127.0.0.1:7447. One that connects to the other PC's
+# router (tcp/ROBOT_IP:7447) must run in Zenoh client mode (--mode client): a peer there expects
+# direct links to every node (random ports) and gets nothing through a firewall that opens 7447.
+# Four EKFs at a live 200 Hz saturate a 2-core robot PC: keep the modes your controller uses
+# (graspstate launch ... --disable fusion-rigid ...).
 namespace: graspstate
 hosts:
   robot:

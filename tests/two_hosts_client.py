@@ -195,7 +195,9 @@ def main(argv: list[str] | None = None) -> int:
     q.add_argument("--recording", required=True, type=Path)
     q.add_argument("--rate", type=float, action="append", default=None, metavar="HZ")
     q.add_argument("--seconds", type=float, default=5.0)
-    q.add_argument("--run", type=int, default=1, help="run number (stamps: +run * 1000 s)")
+    q.add_argument("--run", type=int, default=None,
+                   help="run number: the stamps are the recording's + RUN * 1000 s, a new run "
+                        "per rate (default: from the clock, so each invocation is a new run)")
     q.add_argument("--wait-for", nargs="*", default=[], metavar="NODE")
     q.add_argument("--timeout", type=float, default=60.0)
     q.add_argument("--dump", default=None, metavar="PREFIX",
@@ -203,6 +205,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command == "latency":
         args.rate = args.rate or [200.0]
+        if args.run is None:
+            args.run = 10 * (int(time.time()) % 86_400) + 1
         out = latency(args)
     else:
         out = play(args)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import signal
 import sys
 from types import ModuleType
 
@@ -73,6 +74,8 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # A shell's `cmd &` starts us with SIGINT ignored; launch and the services stop on it.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     # Headless machines render with OSMesa on the CPU; set MUJOCO_GL=egl where a GPU is present.
     # (Must happen before the first `import mujoco`, which every command imports lazily.)
     os.environ.setdefault("MUJOCO_GL", "osmesa")

@@ -91,10 +91,11 @@ def paced_nodes(graph: LaunchGraph) -> list[str]:
 
 def play_recording(session: zenoh.Session, namespace: str, path: Path, nodes: list[str],
                    out_dir: Path, *, window_s: float = PACE_WINDOW_S,
-                   modes: list[str] | None = None,
+                   modes: list[str] | None = None, duration_s: float | None = None,
                    stall_timeout_s: float = 60.0,
                    on_progress: Callable[[float], None] | None = None) -> RecordingResult:
-    """Play ``path`` through the running pipeline and score what fusion published."""
+    """Play ``path`` (its first ``duration_s`` seconds of joint states, if given) through the
+    running pipeline and score what fusion published."""
     reader = RecordingReader(path)
     keys = [c.key for c in reader.channels()]
     scene_key = find_key(keys, "scene/init", path)
@@ -138,10 +139,13 @@ def play_recording(session: zenoh.Session, namespace: str, path: Path, nodes: li
         first = last = None
         free_until, window_ns = -1, round(window_s * 1e9)  # times up to free_until go unchecked
         js_info = {c.key: c for c in reader.channels()}[find_key(keys, "hand/joint_state", path)]
-        span = max(1, js_info.last_ns - js_info.first_ns)
+        end_ns = None if duration_s is None else js_info.first_ns + round(duration_s * 1e9)
+        span = max(1, (js_info.last_ns if end_ns is None else min(end_ns, js_info.last_ns))
+                   - js_info.first_ns)
         lead_ns = window_ns + round(CAMERA_LEAD_S * 1e9)
         queue = []  # (emission time, file order, message): camera keys lead_ns early
-        for i, rec in enumerate(reader.messages(keys=[*sensor, gt_key], decode=False)):
+        for i, rec in enumerate(reader.messages(keys=[*sensor, gt_key], end_ns=end_ns,
+                                                decode=False)):
             if rec.key == gt_key:
                 gt = messages.decode(GroundTruth, rec.data)
                 truth.append(gt.stamp_ns, gt.X_PO.matrix())
