@@ -70,10 +70,10 @@ nodes:
              features: vision/features, kinematics: kinematics/query,
              torque: torque/query}
     outputs: {estimate: fusion/estimate, view: fusion/features/view}
-  # The pipeline in Foxglove: ws://127.0.0.1:8765 (the switch: --enable foxglove).
+  # The pipeline in Foxglove: ws://127.0.0.1:8765. The switch: graspstate launch ...
+  # --disable foxglove; `graspstate demo` leaves it off unless given --foxglove.
   - id: foxglove
     service: foxglove
-    enabled: false
     params: {port: 8765, with_ground_truth: true}
   # A live simulated run instead of a driver (--enable sim): the external keys, in real time.
   - id: sim

@@ -236,7 +236,9 @@ def test_the_nodes_do_not_outlive_a_killed_launcher(tmp_path: Path) -> None:
                     reason="the pipeline services are not all in this tree yet")
 def test_the_demo_launch_file_comes_up(tmp_path: Path) -> None:
     port = free_port()
-    graph = load_graph(REPO / "launch" / "demo.yaml").with_host(
+    assert load_graph(REPO / "launch" / "demo.yaml").node("foxglove").enabled  # on by default
+    # (off here: its WebSocket port is fixed in the file; `graspstate demo` leaves it off too)
+    graph = load_graph(REPO / "launch" / "demo.yaml", disable=["foxglove"]).with_host(
         "local", listen=[endpoint(port)])
     t0 = time.monotonic()
     with Launcher(graph, "local", tmp_path / "logs") as launcher:

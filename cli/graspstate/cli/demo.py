@@ -1,5 +1,5 @@
 """``graspstate demo [--recording R] [--json] [--out DIR] [--launch FILE] [--port N]
-[--in-process] [--compare]``: the main job.
+[--foxglove] [--in-process] [--compare]``: the main job.
 
 It launches the pipeline of ``launch/demo.yaml`` (every stage its own process over Zenoh on
 loopback: kinematics, torque, a fusion per mode, vision for the AprilTags;
@@ -10,7 +10,8 @@ shape of the paper's Table I and writes a report (``report.md``, one error plot 
 when matplotlib, the ``plots`` extra, is installed, and a camera frame with the estimates'
 outlines) to ``--out``. ``--json`` prints one object: the recordings' results and a
 ``pipeline`` object (each node: service, pid, host, messages in and out, latency median and p99,
-restarts, CPU share during the demo).
+restarts, CPU share during the demo). The launch file's ``foxglove`` node stays off unless
+``--foxglove`` (then the replay can be watched in Foxglove on ws://127.0.0.1:8765).
 
 ``--in-process`` runs the same modes in this process instead (``graspstate eval``'s path);
 ``--compare`` runs both and reports the largest difference of each mode's terminal errors.
@@ -55,6 +56,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="launch file of the pipeline (default: %(default)s)")
     parser.add_argument("--port", type=int, default=None,
                         help="the router's port on 127.0.0.1 (default: the launch file's)")
+    parser.add_argument("--foxglove", action="store_true",
+                        help="keep the launch file's foxglove node on (ws://127.0.0.1:8765): "
+                             "watch the replay in Foxglove")
     group = parser.add_mutually_exclusive_group()
     group.add_argument("--in-process", action="store_true",
                        help="run the modes in this process (no pipeline)")
@@ -126,8 +130,9 @@ def _run(args: argparse.Namespace, paths: list[Path], figures: _FigureWorker) ->
             from graspstate.cli.demo_pipeline import PipelineError, run_pipeline
 
             try:
-                results, pipeline = run_pipeline(args.launch, paths, args.out, port=args.port,
-                                                 on_result=figures.submit)
+                results, pipeline = run_pipeline(
+                    args.launch, paths, args.out, port=args.port, on_result=figures.submit,
+                    disable=() if args.foxglove else ("foxglove",))
             except PipelineError as exc:
                 print(f"graspstate demo: {exc}", file=sys.stderr)
                 return 1

@@ -240,16 +240,20 @@ def _cpu_seconds(pid: int | None) -> float | None:
 def run_pipeline(launch_file: Path, paths: list[Path], out_dir: Path, *,
                  port: int | None = None, host: str | None = None,
                  on_result: Callable[[RecordingResult], None] | None = None,
+                 disable: tuple[str, ...] = (),
                  ) -> tuple[list[RecordingResult], dict[str, Any]]:
     """Launch ``launch_file``'s host (default: its only one), play every recording through it,
     stop it; the results and the ``pipeline`` object of the demo's JSON. ``on_result`` gets
-    each recording's result as soon as it is scored."""
+    each recording's result as soon as it is scored; ``disable``: node ids to leave off (those
+    the file does not have are ignored)."""
     from graspstate.cli.launch import Launcher, LaunchStartError
     from graspstate.common.launch_graph import LaunchError, load_graph
     from graspstate.common.progress import Progress
 
     try:
         graph = load_graph(launch_file)
+        present = {n.id for n in graph.nodes}
+        graph = load_graph(launch_file, disable=[d for d in disable if d in present])
         host = host or graph.default_host()
         if port is not None:
             graph = graph.with_host(host, listen=[f"tcp/127.0.0.1:{port}"])

@@ -114,8 +114,10 @@ _GUARD: list[str] | None = None
 
 
 def _orphan_guard() -> list[str]:
-    """``setpriv --pdeathsig TERM --`` where available (Linux, util-linux): a node then gets
-    SIGTERM if the launcher dies without stopping it (e.g. SIGKILL); else nothing."""
+    """``setpriv --pdeathsig KILL --`` where available (Linux, util-linux): a node then gets
+    SIGKILL if the launcher dies without stopping it (e.g. SIGKILL); else nothing. KILL, not
+    TERM: a node whose router vanished can be stuck inside Zenoh with the GIL held, where a
+    TERM handler never runs (seen with the recorder); a recording keeps its flushed chunks."""
     global _GUARD
     if _GUARD is None:
         _GUARD = []
@@ -125,7 +127,7 @@ def _orphan_guard() -> list[str]:
                 out = subprocess.run([setpriv, "--help"], capture_output=True, text=True,
                                      timeout=5)
                 if "--pdeathsig" in out.stdout:
-                    _GUARD = [setpriv, "--pdeathsig", "TERM", "--"]
+                    _GUARD = [setpriv, "--pdeathsig", "KILL", "--"]
     return _GUARD
 
 
