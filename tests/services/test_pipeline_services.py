@@ -339,3 +339,46 @@ def test_bad_configuration_is_one_line_and_exit_2(argv: list[str], expected: str
         assert proc.wait(30.0) == 2
         err = proc.stderr().strip().splitlines()
         assert len(err) == 1 and expected in err[0], proc.logs()
+
+
+@pytest.mark.slow
+def test_extracted_features_render_the_view_fusion_answers(pipeline: Pipeline,
+                                                           tmp_path: Path) -> None:
+    """vision --sources extracted asks fusion for the estimate at each image's capture time,
+    renders it, matches the real image against it and publishes the sets, which fusion fuses
+    (water: the cap and the label give extracted features; ketchup's print does not)."""
+    from graspstate.cli.demo_pipeline import play_recording
+
+    ep = pipeline.endpoint
+    nodes = {"fusion-x": ["fusion", "--estimator", "joints+torque+features", "--node",
+                          "fusion-x", "--output-view", "fusion/x/view"],
+             "vision-x": ["vision", "--sources", "extracted", "--node", "vision-x",
+                          "--input-view", "fusion/x/view"]}
+    procs = [GraspstateProcess(["service", *argv, "--connect", ep], tmp_path, node)
+             for node, argv in nodes.items()]
+    status = Collector(pipeline.router, f"{NS}/status/*", messages.ServiceStatus)
+    try:
+        for node, proc in zip(nodes, procs, strict=True):
+            wait_for_service(pipeline.router, node, proc, timeout_s=60.0)
+        result = play_recording(pipeline.router, NS, REPO / "recordings" / "water.mcap",
+                                list(nodes), tmp_path, duration_s=6.0, camera_lead_s=None)
+        played = time.time_ns()  # statuses stamped later count everything the play sent
+        status.wait(lambda items: {s.node for s in items if s.stamp_ns > played} >= set(nodes),
+                    timeout_s=10.0)
+    finally:
+        for proc in procs:
+            proc.kill()
+        status.close()
+    last = {s.node: s for s in status.items if s.stamp_ns > played}
+    assert last["fusion-x"].sent.get(f"{NS}/fusion/x/view", 0) >= 40  # a view per image
+    assert last["vision-x"].sent.get(f"{NS}/vision/features", 0) >= 5  # sets were extracted
+    # every set reached fusion and none was turned away (too old, no camera, ...)
+    assert last["fusion-x"].received.get(f"{NS}/vision/features", 0) >= (
+        last["vision-x"].sent[f"{NS}/vision/features"])
+    turned_away = {k: v for k, v in last["fusion-x"].rejected.items()
+                   if k != "source_not_fused"}  # (the fixture's AprilTag sets, same key)
+    assert not turned_away, turned_away
+    res = {r.mode: r for r in result.results}["joints+torque+features"]  # (others: fixture's)
+    # an estimate at every joint state; its accuracy depends on the views, i.e. on timing
+    # (docs/results.md, Pipeline issue), so only its sanity is asserted here
+    assert res.steps == 1201 and 0.0 <= res.terminal_pos_err_mm < 50.0

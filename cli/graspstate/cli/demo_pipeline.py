@@ -84,6 +84,12 @@ def fusion_modes(graph: LaunchGraph) -> list[str]:
             if n.enabled and n.service == "fusion"]
 
 
+def renders_views(graph: LaunchGraph) -> bool:
+    """Whether an enabled vision node extracts features (renders fusion's estimate)."""
+    return any("extracted" in str(n.params.get("sources", "apriltag"))
+               for n in graph.nodes if n.enabled and n.service == "vision")
+
+
 def paced_nodes(graph: LaunchGraph) -> list[str]:
     """The enabled nodes whose progress paces the replay (fusion and vision)."""
     return [n.id for n in graph.nodes if n.enabled and n.service in PACED_SERVICES]
@@ -92,10 +98,13 @@ def paced_nodes(graph: LaunchGraph) -> list[str]:
 def play_recording(session: zenoh.Session, namespace: str, path: Path, nodes: list[str],
                    out_dir: Path, *, window_s: float = PACE_WINDOW_S,
                    modes: list[str] | None = None, duration_s: float | None = None,
+                   camera_lead_s: float | None = CAMERA_LEAD_S,
                    stall_timeout_s: float = 60.0,
                    on_progress: Callable[[float], None] | None = None) -> RecordingResult:
     """Play ``path`` (its first ``duration_s`` seconds of joint states, if given) through the
-    running pipeline and score what fusion published."""
+    running pipeline and score what fusion published. ``camera_lead_s``: the camera's messages
+    go ``window + camera_lead_s`` early (None: in stamp order, as extracted features need: they
+    render the estimate at the image's capture time, which fusion must have reached)."""
     reader = RecordingReader(path)
     keys = [c.key for c in reader.channels()]
     scene_key = find_key(keys, "scene/init", path)
@@ -142,7 +151,7 @@ def play_recording(session: zenoh.Session, namespace: str, path: Path, nodes: li
         end_ns = None if duration_s is None else js_info.first_ns + round(duration_s * 1e9)
         span = max(1, (js_info.last_ns if end_ns is None else min(end_ns, js_info.last_ns))
                    - js_info.first_ns)
-        lead_ns = window_ns + round(CAMERA_LEAD_S * 1e9)
+        lead_ns = 0 if camera_lead_s is None else window_ns + round(camera_lead_s * 1e9)
         queue = []  # (emission time, file order, message): camera keys lead_ns early
         for i, rec in enumerate(reader.messages(keys=[*sensor, gt_key], end_ns=end_ns,
                                                 decode=False)):
@@ -301,9 +310,10 @@ def run_pipeline(launch_file: Path, paths: list[Path], out_dir: Path, *,
                         if tenths > bar.done:
                             bar.advance(tenths - bar.done)
                     try:
-                        results.append(play_recording(session, graph.namespace, path, nodes,
-                                                      out_dir, on_progress=on_progress,
-                                                      modes=fusion_modes(graph)))
+                        results.append(play_recording(
+                            session, graph.namespace, path, nodes, out_dir,
+                            on_progress=on_progress, modes=fusion_modes(graph),
+                            camera_lead_s=None if renders_views(graph) else CAMERA_LEAD_S))
                         if on_result is not None:
                             on_result(results[-1])
                     except PaceError as exc:
