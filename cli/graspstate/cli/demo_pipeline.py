@@ -276,7 +276,10 @@ def run_pipeline(launch_file: Path, paths: list[Path], out_dir: Path, *,
     try:
         launcher = Launcher(graph, host, out_dir / "logs")
         launcher.start()
-    except (LaunchStartError, LaunchError) as exc:
+    except LaunchStartError as exc:
+        raise PipelineError(f"{exc} (is another pipeline running? --port N picks another "
+                            "port)") from None
+    except LaunchError as exc:
         raise PipelineError(str(exc)) from None
     try:
         with Progress("starting the pipeline", total=len(launcher.node_ids)) as bar:
