@@ -127,8 +127,9 @@ class FusionCore:
         """Step the filter; the estimate at ``js``'s stamp, then what waiting sets gave."""
         run = self.run
         if run is None:
-            # Before any SceneInit (or its message overtook by one of another key): kept for the
-            # run that starts at or before its stamp, the oldest dropped (and counted) first.
+            # Before any SceneInit (or overtaking it: a sample of one key may overtake one of
+            # another): kept for the run that starts at or before its stamp, the oldest dropped
+            # (and counted) first.
             dropped = len(self._early) == self._early.maxlen
             self._early.append(js)
             return Handled(rejected="no_scene" if dropped else None)
