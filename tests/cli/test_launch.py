@@ -39,9 +39,6 @@ from tests.helpers import (
 )
 
 REPO = Path(__file__).resolve().parents[2]
-PRESENT = {p.parent.name for p in (REPO / "services/graspstate/services").glob("*/service.py")}
-needs_kinematics = pytest.mark.skipif("kinematics" not in PRESENT,
-                                      reason="the kinematics service is not in this tree yet")
 STARTED = re.compile(r"(\S+): started \(pid (\d+)\)")
 
 
@@ -113,7 +110,6 @@ def test_a_bad_param_is_reported_before_anything_is_spawned(tmp_path: Path) -> N
                                        "(no node outputs it and it is not in external)")
 
 
-@needs_kinematics
 def test_launch_starts_shows_status_and_stops_on_sigint(tmp_path: Path) -> None:
     port = free_port()
     path = write_launch(tmp_path, port, recorder_node(tmp_path) + KINEMATICS)
@@ -138,7 +134,6 @@ def test_launch_starts_shows_status_and_stops_on_sigint(tmp_path: Path) -> None:
     assert (logs / "kin.log").read_text().startswith("--- graspstate launch: start 1 at ")
 
 
-@needs_kinematics
 def test_a_killed_node_is_restarted_and_becomes_healthy_again(tmp_path: Path) -> None:
     port = free_port()
     graph = load_graph(write_launch(tmp_path, port, recorder_node(tmp_path) + KINEMATICS))
@@ -232,8 +227,6 @@ def test_the_nodes_do_not_outlive_a_killed_launcher(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not {"kinematics", "torque", "fusion", "vision"} <= PRESENT,
-                    reason="the pipeline services are not all in this tree yet")
 def test_the_demo_launch_file_comes_up(tmp_path: Path) -> None:
     port = free_port()
     assert load_graph(REPO / "launch" / "demo.yaml").node("foxglove").enabled  # on by default

@@ -265,9 +265,7 @@ def test_real_services_check_their_params_and_config_files(tmp_path: Path) -> No
 def test_the_shipped_launch_files_are_valid(name: str) -> None:
     g = load_graph(REPO / "launch" / name)
     present = {p.parent.name for p in (REPO / "services/graspstate/services").glob("*/service.py")}
-    needed = {n.service for n in g.nodes}
-    if not needed <= present:
-        pytest.skip(f"services not in this tree yet: {sorted(needed - present)}")
+    assert {n.service for n in g.nodes} <= present  # every node's service exists
     every = {n.id for n in g.nodes}
     g_all = load_graph(REPO / "launch" / name, enable=every)
     for h in g_all.hosts:
