@@ -144,7 +144,9 @@ def play_recording(session: zenoh.Session, namespace: str, path: Path, nodes: li
     truth = Track()
     t_start = time.perf_counter()
     try:
-        _wait_matched(list(pubs.values()))
+        unmatched = transport.wait_matched(pubs.values(), 10.0)
+        if unmatched:
+            log.warning("some sensor keys have no subscriber: %s", ", ".join(unmatched))
         first = last = None
         free_until, window_ns = -1, round(window_s * 1e9)  # times up to free_until go unchecked
         js_info = {c.key: c for c in reader.channels()}[find_key(keys, "hand/joint_state", path)]
@@ -210,23 +212,6 @@ def _suffix(recorded_key: str) -> str:
         if recorded_key == s or recorded_key.endswith("/" + s):
             return s
     raise ValueError(recorded_key)
-
-
-def matched(pub: zenoh.Publisher) -> bool:
-    """Whether ``pub`` has a matching subscriber (zenoh-python returns a ``MatchingStatus``,
-    whose ``matching`` says it; the object itself is always truthy)."""
-    status: Any = pub.matching_status
-    return bool(getattr(status, "matching", status))
-
-
-def _wait_matched(pubs: list[zenoh.Publisher], timeout_s: float = 10.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if all(matched(p) for p in pubs):
-            return
-        time.sleep(0.01)
-    log.warning("some sensor keys have no subscriber: %s",
-                ", ".join(str(p.key_expr) for p in pubs if not matched(p)))
 
 
 class PipelineError(RuntimeError):

@@ -201,6 +201,54 @@ def declare_publisher(
     return session.declare_publisher(full_key, encoding=ENCODING, congestion_control=cc)
 
 
+def publisher_matched(pub: zenoh.Publisher) -> bool:
+    """Whether ``pub`` has a matching subscriber (zenoh-python returns a ``MatchingStatus``,
+    whose ``matching`` says it; the object itself is always truthy)."""
+    status: object = pub.matching_status
+    return bool(getattr(status, "matching", status))
+
+
+def wait_matched(pubs: Iterable[zenoh.Publisher], timeout_s: float,
+                 stop: ShutdownFlag | None = None) -> list[str]:
+    """Wait until every publisher has a matching subscriber, at most ``timeout_s`` (or until
+    ``stop`` is set); the keys still unmatched (empty: all matched)."""
+    pubs = list(pubs)
+    deadline = time.monotonic() + timeout_s
+    while True:
+        unmatched = [str(p.key_expr) for p in pubs if not publisher_matched(p)]
+        if (not unmatched or time.monotonic() >= deadline
+                or (stop is not None and stop.is_set())):
+            return unmatched
+        time.sleep(0.01)
+
+
+def comma_list(text: str) -> list[str]:
+    """``"a, b,,c"`` -> ``["a", "b", "c"]`` (flags such as ``--wait-for`` and ``--keys``)."""
+    return [s.strip() for s in text.split(",") if s.strip()]
+
+
+def add_wait_arguments(parser: argparse.ArgumentParser, before: str,
+                       timeout_help: str = "how long to wait for --wait-for services") -> None:
+    """``--wait-for SERVICES`` (their ``NS/health/<service>`` tokens must exist ``before`` ...)
+    and ``--wait-timeout S``."""
+    parser.add_argument("--wait-for", default="", metavar="SERVICES",
+                        help="comma-separated services whose NS/health/<service> token must exist "
+                             f"before {before}, e.g. recorder,fusion")
+    parser.add_argument("--wait-timeout", type=float, default=30.0, metavar="S",
+                        help=f"{timeout_help} (default: %(default)s s)")
+
+
+def wait_for_services(session: zenoh.Session, health_keys: Iterable[str], timeout_s: float,
+                      stop: ShutdownFlag | None = None) -> bool:
+    """:func:`wait_for_tokens` on services' health keys (:func:`health_key`); False (the missing
+    ones logged as an error) when some did not appear in ``timeout_s``."""
+    missing = wait_for_tokens(session, health_keys, timeout_s, stop)
+    if missing and not (stop is not None and stop.is_set()):
+        log.error("no liveliness token after %.1f s on: %s", timeout_s, ", ".join(missing))
+        return False
+    return True
+
+
 # ---------------------------------------------------------------------------------------- keys
 def key(namespace: str, suffix: str) -> str:
     """The full publishing key ``namespace/suffix``; both parts are checked (no wildcards)."""

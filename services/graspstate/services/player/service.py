@@ -79,12 +79,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="also publish the simulator's truth keys (truth/NS/...), for a "
                              "live evaluation or a visualiser; off by default")
     parser.add_argument("--loop", action="store_true", help="start again at the end, until stopped")
-    parser.add_argument("--wait-for", default="", metavar="SERVICES",
-                        help="comma-separated services whose NS/health/<service> token must exist "
-                             "before playing, e.g. recorder,fusion")
-    parser.add_argument("--wait-timeout", type=float, default=30.0, metavar="S",
-                        help="how long to wait for --wait-for services and for the first "
-                             "Progress of --pace nodes (default: %(default)s s)")
+    transport.add_wait_arguments(parser, "playing", "how long to wait for --wait-for services "
+                                                    "and for the first Progress of --pace nodes")
     parser.add_argument("--wait-matched", type=float, default=2.0, metavar="S",
                         help="wait up to S seconds until every key has a subscriber "
                              "(default: %(default)s; 0: do not wait)")
@@ -103,19 +99,20 @@ def run(args: argparse.Namespace) -> int:
     try:
         check_speed(args.speed)
         timing = check_timing(args.timing)
-        nodes = _split(args.pace)
+        nodes = transport.comma_list(args.pace)
         pacer = ProgressPacer(nodes, args.pace_window) if nodes else None
         if not (math.isfinite(args.pace_timeout) and args.pace_timeout > 0):
             raise ValueError(f"--pace-timeout is {args.pace_timeout}, expected a number > 0")
         progress_keys = {n: transport.key(args.namespace, f"progress/{n}") for n in nodes}
         reader = RecordingReader(args.recording)
         recorded = [c.key for c in reader.channels(timing)]
-        keys = select_keys(recorded, _split(args.keys), args.namespace,
+        keys = select_keys(recorded, transport.comma_list(args.keys), args.namespace,
                            with_ground_truth=args.with_ground_truth)
         targets = {k: replay_key(k, args.namespace) for k in keys}
         for target in targets.values():
             transport.check_key(target)
-        tokens = [transport.health_key(args.namespace, s) for s in _split(args.wait_for)]
+        tokens = [transport.health_key(args.namespace, s)
+                  for s in transport.comma_list(args.wait_for)]
     except (OSError, ValueError) as exc:
         log.error("%s", exc)
         return 2
@@ -132,14 +129,15 @@ def run(args: argparse.Namespace) -> int:
             for n, k in progress_keys.items()]
         pubs = {k: transport.declare_publisher(session, t, block=True) for k, t in targets.items()}
         with transport.declare_health(session, args.namespace, "player"):
-            missing = transport.wait_for_tokens(session, tokens, args.wait_timeout, stop=flag)
+            found = transport.wait_for_services(session, tokens, args.wait_timeout, stop=flag)
             if flag.is_set():
                 return 0
-            if missing:
-                log.error("no liveliness token after %.1f s on: %s", args.wait_timeout,
-                          ", ".join(missing))
+            if not found:
                 return 1
-            _wait_matched(pubs, args.wait_matched, flag)
+            unmatched = transport.wait_matched(pubs.values(), args.wait_matched, flag)
+            if unmatched and not flag.is_set():
+                log.warning("no subscriber after %.1f s on: %s (playing anyway)",
+                            args.wait_matched, ", ".join(unmatched))
             if pacer is not None:
                 silent = _await_progress(session, pacer, progress_keys, args.wait_timeout, flag)
                 if silent:
@@ -254,22 +252,3 @@ def _play_pass(reader: RecordingReader, keys: list[str], pubs: dict[str, zenoh.P
     if pacer is not None:  # the end of the pass: until the paced nodes have handled everything
         pacer.wait(None, first_timeout_s=args.wait_timeout, stall_timeout_s=args.pace_timeout,
                    stop=flag.is_set)
-
-
-def _wait_matched(pubs: dict[str, zenoh.Publisher], timeout_s: float,
-                  flag: transport.ShutdownFlag) -> None:
-    """Wait until every publisher has a matching subscriber, for at most ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
-    while timeout_s > 0 and not flag.is_set():
-        unmatched = [str(p.key_expr) for p in pubs.values() if not p.matching_status]
-        if not unmatched:
-            return
-        if time.monotonic() >= deadline:
-            log.warning("no subscriber after %.1f s on: %s (playing anyway)", timeout_s,
-                        ", ".join(unmatched))
-            return
-        flag.wait(0.01)
-
-
-def _split(csv: str) -> list[str]:
-    return [s.strip() for s in csv.split(",") if s.strip()]

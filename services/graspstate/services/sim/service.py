@@ -107,11 +107,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--late-ms", type=float, default=5.0, metavar="MS",
                         help="a message published more than MS after it was due counts as late "
                              "(default: %(default)s)")
-    parser.add_argument("--wait-for", default="", metavar="SERVICES",
-                        help="comma-separated services whose NS/health/<service> token must exist "
-                             "before the run starts, e.g. recorder,fusion")
-    parser.add_argument("--wait-timeout", type=float, default=30.0, metavar="S",
-                        help="how long to wait for --wait-for services (default: %(default)s s)")
+    transport.add_wait_arguments(parser, "the run starts")
     for suffix, name in OUTPUTS.items():
         parser.add_argument(f"--output-{name.replace('_', '-')}", dest=f"output_{name}",
                             default=suffix, metavar="KEY",
@@ -258,7 +254,8 @@ def run(args: argparse.Namespace) -> int:
         outputs = {suffix: getattr(args, f"output_{name}") for suffix, name in OUTPUTS.items()}
         for out in outputs.values():
             transport.check_key(transport.key(args.namespace, out))
-        tokens = [transport.health_key(args.namespace, s) for s in _split(args.wait_for)]
+        tokens = [transport.health_key(args.namespace, s)
+                  for s in transport.comma_list(args.wait_for)]
         shell = ServiceShell(args, "sim")
         shell.flag.install()  # a signal while the scene builds stops the service, too
         scenario, config = run_from_args(args, namespace=args.namespace)
@@ -301,12 +298,10 @@ def _publish(shell: ServiceShell, producer: _Producer, pubs: dict[str, zenoh.Pub
     the shell's flag at the end (which ends ``serve``). Returns the exit code."""
     flag, counters = shell.flag, shell.counters
     try:
-        missing = transport.wait_for_tokens(shell.session, tokens, args.wait_timeout, stop=flag)
+        found = transport.wait_for_services(shell.session, tokens, args.wait_timeout, stop=flag)
         if flag.is_set():
             return 0
-        if missing:
-            log.error("no liveliness token after %.1f s on: %s", args.wait_timeout,
-                      ", ".join(missing))
+        if not found:
             return 1
         while not producer.ready.wait(0.1):  # the simulation's head start
             if flag.is_set():
@@ -397,7 +392,3 @@ class _Lateness:
                         "than %g x real time", self._since_warning, self._worst_since_s * 1e3,
                         self._speed)
             self._warned_at, self._since_warning, self._worst_since_s = now, 0, 0.0
-
-
-def _split(csv: str) -> list[str]:
-    return [s.strip() for s in csv.split(",") if s.strip()]
