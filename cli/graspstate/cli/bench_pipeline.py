@@ -26,6 +26,7 @@ import msgspec
 import numpy as np
 import zenoh
 
+from graspstate.cli.launch import entry_point
 from graspstate.common import messages, transport
 from graspstate.common.log import get_logger
 from graspstate.common.recording import RecordingReader
@@ -35,17 +36,6 @@ log = get_logger("bench.pipeline")
 
 NODES = (("kinematics", ["kinematics"]), ("torque", ["torque"]),
          ("fusion", ["fusion", "--estimator", "joints+torque"]))
-
-
-def _entry_point() -> list[str]:
-    import shutil
-    import sys
-
-    exe = Path(sys.executable).with_name("graspstate")
-    if exe.exists():
-        return [str(exe)]
-    found = shutil.which("graspstate")
-    return [found] if found else [sys.executable, "-m", "graspstate.cli"]
 
 
 def _free_port() -> int:
@@ -76,7 +66,7 @@ def pipeline_latency(recording: Path, rates_hz: tuple[float, ...] = (200.0, 1000
         procs = []
         for node, argv in NODES:
             out = stack.enter_context(open(logs / f"{node}.log", "wb"))
-            procs.append(subprocess.Popen([*_entry_point(), "service", *argv, "--connect", ep],
+            procs.append(subprocess.Popen([*entry_point(), "service", *argv, "--connect", ep],
                                           stdout=out, stderr=subprocess.STDOUT))
         stack.callback(_stop, procs)
         missing = transport.wait_for_tokens(
