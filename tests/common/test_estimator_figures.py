@@ -154,3 +154,38 @@ def test_undisturbed_runs_are_never_lost(scenario: str) -> None:
                 states.add(est.health)
         assert "lost" not in states, (scenario, mode.value, states)
         assert "ok" in states
+
+
+def _iterate(path: Path, seconds: float, config: EkfConfig) -> GraspEKF:
+    """``joints+torque`` over the first ``seconds`` of ``path``; the filter, for its stats."""
+    reader = RecordingReader(path)
+    keys = [c.key for c in reader.channels()]
+    scene = reader.first(find_key(keys, "scene/init", path))
+    assert isinstance(scene, SceneInit)
+    hand, obj = load_models(scene)
+    f = GraspEKF(hand, obj, scene, Mode.JOINTS_TORQUE, config, contact_messages=False)
+    end = None
+    for rec in reader.messages(keys=[find_key(keys, "hand/joint_state", path)]):
+        assert isinstance(rec.message, JointState)
+        end = end or rec.message.stamp_ns + round(seconds * 1e9)
+        if rec.message.stamp_ns > end:
+            break
+        f.advance(rec.message)
+    return f
+
+
+def test_iterates_that_stop_shrinking_end_the_step() -> None:
+    """At the shipped ketchup grasp's start the IEKF iterates cycle (the contact set flips):
+    without the shrink check several steps run to the 10-iteration cap; with it (the default)
+    they stop where the steps stop shrinking, and the error stays where it was."""
+    path = RECORDINGS / "ketchup.mcap"
+    cycling = _iterate(path, 8.0, EkfConfig(iterate_shrink=None))
+    guarded = _iterate(path, 8.0, EkfConfig())
+    assert cycling.stats.iterations_capped >= 5, cycling.stats
+    assert guarded.stats.iterations_stalled >= 3, guarded.stats
+    assert guarded.stats.iterations_capped <= 2, guarded.stats
+    assert guarded.stats.iterations <= 0.5 * cycling.stats.iterations, (guarded.stats,
+                                                                       cycling.stats)
+    assert guarded.state is not None and cycling.state is not None
+    moved_mm = 1e3 * fr.pose_error(guarded.state.X_PO, cycling.state.X_PO)[0]
+    assert moved_mm < 3.0  # the arbitrary point of the cycle, not a different answer

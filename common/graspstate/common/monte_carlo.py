@@ -168,9 +168,9 @@ def _aligned(series: Sequence[ErrorSeries]) -> tuple[F64, F64, F64]:
         return (np.asarray(series[0].t_s, dtype=np.float64),
                 np.stack([s.pos_err_mm for s in series]).astype(np.float64),
                 np.stack([s.rot_err_deg for s in series]).astype(np.float64))
-    t = np.unique(np.concatenate([s.t_s for s in series]))
-    pos = np.full((len(series), len(t)), np.nan)
-    rot = np.full((len(series), len(t)), np.nan)
+    t: F64 = np.unique(np.concatenate([s.t_s for s in series])).astype(np.float64)
+    pos: F64 = np.full((len(series), len(t)), np.nan)
+    rot: F64 = np.full((len(series), len(t)), np.nan)
     for i, s in enumerate(series):
         idx = np.searchsorted(t, s.t_s)
         pos[i, idx], rot[i, idx] = s.pos_err_mm, s.rot_err_deg

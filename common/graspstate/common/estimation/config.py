@@ -148,6 +148,14 @@ class EkfConfig:
     iterations: int = 10
     iterate_tol_m: float = 0.001
     iterate_tol_rad: float = 0.01
+    # Each relinearisation's step must be smaller than the last one's times this factor (both
+    # in units of the tolerances), else the iterates stopped converging and the step ends with
+    # the update at the last iterate; null: iterate to the cap. Chosen on the tuning set
+    # (14 runs x 3 draws): 1.0 changes the median error of no run and the mean of the
+    # per-run medians by -0.1 / +0.4 mm and -0.1 / -0.2 deg (joints / joints+torque), within
+    # the draws' noise, and ends the limit cycles that made the 10-iteration steps (ketchup's
+    # grasp start: 7 capped steps -> 1, relinearisations 79 -> 27 in its first 8 s).
+    iterate_shrink: float | None = 1.0
     eig_floor: float = 1e-12  # smallest eigenvalue kept in P (variance units: m^2, rad^2)
     # Tikhonov damping of G^+ (m^2): twist directions whose singular value is below ~1 cm (a
     # rotation about a near line of contacts) are damped out instead of amplified
@@ -352,6 +360,8 @@ PARAMETERS: Mapping[str, ParameterSpec] = {
     "iterations": ParameterSpec("update", "most IEKF iterations per fusion step", "int", low=1),
     "iterate_tol_m": _pos("update", "iterate again while an update moves farther (m)"),
     "iterate_tol_rad": _pos("update", "iterate again while an update turns farther (rad)"),
+    "iterate_shrink": _pos("update", "each IEKF step must shrink by this factor, else the "
+                           "iterates stalled and stop; null: no check", optional=True),
     "eig_floor": _nonneg("update", "smallest eigenvalue kept in P (m^2, rad^2)"),
     "pinv_damping": _nonneg("update", "Tikhonov damping of the grasp matrix pseudo-inverse (m^2)"),
     "predict_min_penetration_m": ParameterSpec(

@@ -38,7 +38,9 @@ corrected one. A fusion step:
    predicted state is ``h + H (prior ⊖ posterior)`` to first order, no second GJK run. While
    an update moves the state more than ``iterate_tol_m`` / ``iterate_tol_rad`` (a large error,
    a deep penetration), the contacts and torque contacts are found again at the update's
-   result and the update redone from the prior there, up to ``iterations`` times (IEKF).
+   result and the update redone from the prior there, up to ``iterations`` times (IEKF), and
+   only while each step is shorter than the last (``iterate_shrink``): when the contact set
+   flips between iterates they cycle instead of converging, and the step ends there.
 
 ``rigid`` is the baseline without in-hand localisation: the pose stays at the initial estimate.
 
@@ -226,6 +228,9 @@ class StepStats:
     features_future: int = 0  # sets stamped after the newest joint state: rejected
     late_sets: int = 0  # sets fused by rollback
     replayed_steps: int = 0
+    iterations: int = 0  # IEKF relinearisations beyond the first update
+    iterations_capped: int = 0  # fusion steps that ended at ``iterations`` without converging
+    iterations_stalled: int = 0  # fusion steps stopped because their iterates stopped shrinking
 
 
 class GraspEKF:
@@ -530,11 +535,24 @@ class GraspEKF:
         # Relinearise while the update moves the state far (a deep penetration, a large initial
         # error): contacts and normals found again at the iterate (Gauss-Newton on the MAP, the
         # IEKF); at joint rate the first update moves little and this costs nothing.
-        for _ in range(cfg.iterations - 1):
+        last_size = np.inf
+        for i in range(cfg.iterations):
             step = ekf.state_delta(at, res.state)
-            if (np.linalg.norm(step[:3]) < cfg.iterate_tol_m
-                    and np.linalg.norm(step[3:6]) < cfg.iterate_tol_rad):
+            size = max(np.linalg.norm(step[:3]) / cfg.iterate_tol_m,
+                       np.linalg.norm(step[3:6]) / cfg.iterate_tol_rad)  # in tolerances
+            if size < 1.0:
                 break
+            if i == cfg.iterations - 1:
+                self.stats.iterations_capped += 1
+                break
+            if cfg.iterate_shrink is not None and size > cfg.iterate_shrink * last_size:
+                # Not contracting: the contact set flips between the iterates (a cycle of period
+                # 2-4 at a grasp's start), so more iterations only pick an arbitrary point of
+                # it. The update linearised at the last iterate stands.
+                self.stats.iterations_stalled += 1
+                break
+            last_size = size
+            self.stats.iterations += 1
             at = ekf.EkfState(prior.stamp_ns, res.state.X_PO, res.state.bias_rad, prior.P)
             used, forces = self.select_contacts(self.candidates(at, inputs.q_meas_rad),
                                                 inputs.tau_Nm)
