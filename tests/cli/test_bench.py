@@ -18,6 +18,11 @@ def test_bench_reports_step_times_and_replay(capsys) -> None:
     # stage lets the penetrating links explain the torques first; 3-4 before)
     assert fs["steps"] == 20 and fs["contacts_used_mean"] >= 1
     assert doc["replay"]["x_real_time_total"] > 0.0 and doc["nq"] == 16
+    # a 300 ms late AprilTag set re-runs 300 ms of joint states: 60 at 200 Hz, 300 at 1 kHz
+    late, late_1k = doc["late_features"], doc["late_features_1khz"]
+    assert late["joint_rate_hz"] == 200 and abs(late["replayed_mean"] - 60) <= 2
+    assert late_1k["joint_rate_hz"] == 1000 and abs(late_1k["replayed_mean"] - 300) <= 2
+    assert 0.0 < late_1k["median_ms"] <= late_1k["p99_ms"]
 
 
 def test_bench_times_the_pipeline_over_zenoh(capsys) -> None:

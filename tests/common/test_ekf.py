@@ -125,6 +125,39 @@ def test_predict_moves_object_with_rigidly_moving_contacts() -> None:
                                xi_true, rtol=0.05, atol=0.05 * np.abs(xi_true).max())
 
 
+def test_twist_map_is_the_least_squares_fit_about_its_reference_point() -> None:
+    """The precomputed map of the predicted steps: at its reference point it is the fit itself
+    (the default damping included); away from it, without damping, the fit for the new origin
+    exactly (the twist moved along ``v = v_ref + omega x (p - p_ref)``); and the prediction
+    through the map equals the prediction from the contacts. Squeezing keeps its residual."""
+    rng = np.random.default_rng(12)
+    X = fr.pose(fr.so3_exp([0.1, 0.4, -0.3]), [0.02, 0.03, 0.05])
+    cands, _ = _rigid_candidates(4, 7, X[:3, 3], rng)
+    q_dot = rng.normal(size=(5, 7))
+    p_ref = X[:3, 3]
+    damping = EkfConfig().pinv_damping
+    tmap = ekf.TwistMap.of(cands, p_ref, damping)
+    for qd in q_dot:
+        direct = ekf.fit_object_twist(cands, p_ref, qd, damping)
+        mapped = tmap.fit(p_ref, qd)
+        np.testing.assert_allclose(mapped.xi, direct.xi, rtol=1e-10, atol=1e-14)
+        assert abs(mapped.rel_residual - direct.rel_residual) < 1e-10
+    exact = ekf.TwistMap.of(cands, p_ref, 0.0)
+    p_moved = p_ref + np.array([0.004, -0.003, 0.002])
+    for qd in q_dot + 0.3 * rng.normal(size=q_dot.shape):  # not rigid: a residual to keep
+        direct = ekf.fit_object_twist(cands, p_moved, qd, 0.0)
+        mapped = exact.fit(p_moved, qd)
+        np.testing.assert_allclose(mapped.xi, direct.xi, rtol=1e-8, atol=1e-12)
+        assert abs(mapped.rel_residual - direct.rel_residual) < 1e-9
+    s = ekf.initial_state(0, X, 7, 0.02, 0.1, 0.1)
+    cfg = EkfConfig()
+    a = ekf.predict(s, q_dot[0], 1e-3, cands, cfg)
+    b = ekf.predict(s, q_dot[0], 1e-3, tmap, cfg)
+    np.testing.assert_allclose(b.X_PO, a.X_PO, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(b.P, a.P, rtol=1e-14)
+    assert not b.P.flags.writeable and not b.X_PO.flags.writeable
+
+
 def test_predict_ignores_squeezing_and_near_degenerate_rotations() -> None:
     """Two fingers squeezing a box from opposite sides move no object; three nearly collinear
     contacts do not make a large rotation out of small velocity differences."""

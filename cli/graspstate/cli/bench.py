@@ -256,10 +256,30 @@ def time_feature_extraction(path: Path, max_images: int = 25) -> dict[str, Any]:
             "p99_ms": round(total["p99_us"] / 1e3, 1)}
 
 
-def time_late_feature_fusion(path: Path, latency_ms: float = LATE_MS,
-                             seconds: float = 10.0) -> dict[str, Any]:
+def upsampled(joints: list[JointState], rate_hz: float) -> list[JointState]:
+    """``joints`` resampled at ``rate_hz`` over the same span: positions and torques linearly
+    interpolated between the recorded states (the recorded motion at a finer joint rate)."""
+    t = np.array([j.stamp_ns for j in joints], dtype=np.int64)
+    q = np.array([j.q_rad for j in joints], dtype=float)
+    has_tau = all(j.tau_Nm is not None for j in joints)
+    tau = np.array([j.tau_Nm for j in joints], dtype=float) if has_tau else None
+    stamps = np.arange(t[0], t[-1] + 1, round(1e9 / rate_hz), dtype=np.int64)
+
+    def columns(v: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.stack([np.interp(stamps, t, v[:, i]) for i in range(v.shape[1])], axis=1)
+
+    qs = columns(q)
+    taus = None if tau is None else columns(tau)
+    return [JointState(stamp_ns=int(s), names=list(joints[0].names), q_rad=qs[k].tolist(),
+                       tau_Nm=None if taus is None else taus[k].tolist())
+            for k, s in enumerate(stamps)]
+
+
+def time_late_feature_fusion(path: Path, latency_ms: float = LATE_MS, seconds: float = 10.0,
+                             rate_hz: float | None = None) -> dict[str, Any]:
     """Median and p99 (ms) of fusing one AprilTag feature set ``latency_ms`` late (rollback and
-    re-run included) over the first ``seconds`` of ``path``."""
+    re-run included) over the first ``seconds`` of ``path``; ``rate_hz``: the joint states
+    resampled at that rate (:func:`upsampled`), else as recorded."""
     from graspstate.common.evaluation import load_models
     from graspstate.common.recording import read_scene_init
     from graspstate.common.vision.recorded_features import tag_feature_sets
@@ -271,12 +291,14 @@ def time_late_feature_fusion(path: Path, latency_ms: float = LATE_MS,
         joints = [r.message for r in reader.messages(keys=[key])
                   if isinstance(r.message, JointState)]
     end = joints[0].stamp_ns + round(seconds * 1e9)
+    joints = [j for j in joints if j.stamp_ns <= end]
+    recorded_hz = (len(joints) - 1) / ((joints[-1].stamp_ns - joints[0].stamp_ns) * 1e-9)
+    if rate_hz is not None:
+        joints = upsampled(joints, rate_hz)
     sets = tag_feature_sets(path, obj, round(latency_ms * 1e6), end_ns=end).sets
     f = GraspEKF(hand, obj, scene, Mode.JOINTS_TORQUE_APRILTAG, contact_messages=False)
     samples, replayed, k = [], [], 0
     for js in joints:
-        if js.stamp_ns > end:
-            break
         f.advance(js)
         while k < len(sets) and sets[k].arrival_ns <= js.stamp_ns:
             t0 = time.perf_counter()
@@ -288,6 +310,7 @@ def time_late_feature_fusion(path: Path, latency_ms: float = LATE_MS,
         raise ValueError(f"{path}: no AprilTag feature sets in the first {seconds:g} s")
     stats = latency_stats(samples)
     return {"recording": str(path), "latency_ms": latency_ms, "sets": len(samples),
+            "joint_rate_hz": round(rate_hz or recorded_hz),
             "replayed_mean": round(float(np.mean(replayed)), 1),
             "median_ms": round(stats["median_us"] / 1e3, 2),
             "p99_ms": round(stats["p99_us"] / 1e3, 2)}
@@ -328,6 +351,7 @@ def run_bench(hand: HandModel, obj: ObjectModel, steps: int, recording: Path | N
     if tag_recording.exists() and importlib.util.find_spec("cv2") is not None:
         out["apriltag"] = time_apriltag_detection(tag_recording)
         out["late_features"] = time_late_feature_fusion(tag_recording)
+        out["late_features_1khz"] = time_late_feature_fusion(tag_recording, rate_hz=1000.0)
         if importlib.util.find_spec("mujoco") is not None:
             out["extracted_features"] = time_feature_extraction(tag_recording)
     if pipeline_seconds > 0 and tag_recording.exists():
@@ -390,11 +414,12 @@ def format_report(r: dict[str, Any]) -> str:
                      f"features each): render median {ef['render_median_ms']:.1f} ms, extract "
                      f"median {ef['extract_median_ms']:.1f} ms; per image median "
                      f"{ef['median_ms']:.1f} ms, p99 {ef['p99_ms']:.1f} ms")
-    lf = r.get("late_features")
-    if lf is not None:
-        lines.append(f"late feature set ({lf['latency_ms']:.0f} ms, {lf['sets']} sets, "
-                     f"{lf['replayed_mean']} events re-run each): median {lf['median_ms']:.2f} "
-                     f"ms, p99 {lf['p99_ms']:.2f} ms")
+    for lf in (r.get("late_features"), r.get("late_features_1khz")):
+        if lf is not None:
+            lines.append(f"late feature set ({lf['latency_ms']:.0f} ms, joints at "
+                         f"{lf.get('joint_rate_hz', 200)} Hz, {lf['sets']} sets, "
+                         f"{lf['replayed_mean']} events re-run each): median "
+                         f"{lf['median_ms']:.2f} ms, p99 {lf['p99_ms']:.2f} ms")
     pl = r.get("pipeline")
     if pl is not None:
         from graspstate.cli.bench_pipeline import format_rows

@@ -126,6 +126,19 @@ class EkfState:
         object.__setattr__(self, "bias_rad", _frozen(bias, (m,), "bias_rad"))
         object.__setattr__(self, "P", _frozen(self.P, (6 + m, 6 + m), "P"))
 
+    @classmethod
+    def _trusted(cls, stamp_ns: int, X_PO: F64, bias_rad: F64, P: F64) -> EkfState:
+        """Without checks or copies, for arrays this module made and owns (the predict hot
+        path): they are made read-only here, so the caller must not keep writing to them."""
+        out = object.__new__(cls)
+        for a in (X_PO, bias_rad, P):
+            a.setflags(write=False)
+        object.__setattr__(out, "stamp_ns", stamp_ns)
+        object.__setattr__(out, "X_PO", X_PO)
+        object.__setattr__(out, "bias_rad", bias_rad)
+        object.__setattr__(out, "P", P)
+        return out
+
     @property
     def m(self) -> int:
         """Number of joints."""
@@ -196,17 +209,59 @@ def object_twist(cands: ContactsLike, p_PO: F64, q_dot_rad_s: F64, damping: floa
     return fit_object_twist(cands, p_PO, q_dot_rad_s, damping).xi
 
 
-def predict(state: EkfState, q_dot_rad_s: ArrayLike, dt_s: float, cands: ContactsLike | None,
-            config: EkfConfig) -> EkfState:
+@dataclass(frozen=True, slots=True)
+class TwistMap:
+    """:func:`fit_object_twist` for fixed contacts as two matrices, so that the joint states
+    between two fusion steps (which all move the object with the same contacts) cost three
+    small products each instead of a least-squares solve.
+
+    ``twist`` (6, m): ``q_dot -> xi_ref``, the twist with ``v`` of the point ``p_ref_m`` (3,) (P);
+    ``residual`` (3n, m): ``q_dot -> A xi - u``; ``velocity`` (3n, m): ``q_dot -> u``. For an
+    object origin at ``p`` the twist is ``v = v_ref + omega x (p - p_ref)``: the same fit, with the
+    damping applied to the velocity of ``p_ref`` (equal to :func:`fit_object_twist` at
+    ``p = p_ref``; the difference elsewhere is of the order of the damping times the shift).
+    """
+
+    twist: F64
+    residual: F64
+    velocity: F64
+    p_ref_m: F64
+
+    @classmethod
+    def of(cls, cands: ContactsLike, p_ref_m: F64, damping: float) -> TwistMap:
+        """The map of ``cands`` about ``p_ref_m`` with the pseudo-inverse's ``damping`` (m^2)."""
+        A = grasp_matrix_rows(cands.c_o_P, p_ref_m)  # (3n, 6)
+        Jr = np.asarray(cands.J, dtype=float).reshape(A.shape[0], -1)  # (3n, m)
+        AtA = A.T @ A
+        _add_diag(AtA, damping)
+        twist = _spd_solve(AtA, A.T @ Jr)  # (6, m)
+        return cls(twist, A @ twist - Jr, Jr, np.array(p_ref_m, dtype=float))
+
+    def fit(self, p_PO: F64, q_dot_rad_s: F64) -> TwistFit:
+        """The twist (``v`` of ``p_PO``) and relative residual for joint velocities ``q_dot``."""
+        xi = self.twist @ q_dot_rad_s
+        w = xi[3:]
+        d0, d1, d2 = np.asarray(p_PO) - self.p_ref_m  # scalars: np.cross costs ~10x more
+        xi[0] += w[1] * d2 - w[2] * d1
+        xi[1] += w[2] * d0 - w[0] * d2
+        xi[2] += w[0] * d1 - w[1] * d0
+        u = self.velocity @ q_dot_rad_s
+        norm_u = float(np.sqrt(u @ u))
+        res = self.residual @ q_dot_rad_s
+        return TwistFit(xi, float(np.sqrt(res @ res)) / norm_u if norm_u > 0.0 else 0.0)
+
+
+def predict(state: EkfState, q_dot_rad_s: ArrayLike, dt_s: float,
+            cands: ContactsLike | TwistMap | None, config: EkfConfig) -> EkfState:
     """Prediction (Eq. 4-8): move the object with the contacts, grow ``P`` by ``Q dt``.
 
     ``q_dot_rad_s`` (m,) joint velocities (the bias is constant, so measured rates are true
     rates); ``dt_s`` > 0 the time to the new stamp; ``cands`` the contacts assumed fixed on both
-    bodies (None or empty: the pose is unchanged). When no rigid motion explains the contact
-    velocities (relative residual above ``config.predict_max_residual``, e.g. fingers squeezing
-    the object from opposite sides) the object is not moved: the least-squares twist of such a
-    motion is an artefact of the contact layout (spurious rotations). The new stamp is
-    ``stamp_ns + dt``.
+    bodies, or their :class:`TwistMap` (None or empty: the pose is unchanged). When no rigid
+    motion explains the contact velocities (relative residual above
+    ``config.predict_max_residual``, e.g. fingers squeezing the object from opposite sides) the
+    object is not moved: the least-squares twist of such a motion is an artefact of the contact
+    layout (spurious rotations). The new stamp is ``stamp_ns + dt``.
     """
     if not dt_s > 0.0:
         raise ValueError(f"predict: dt_s is {dt_s}, expected > 0")
@@ -214,15 +269,18 @@ def predict(state: EkfState, q_dot_rad_s: ArrayLike, dt_s: float, cands: Contact
     X = state.X_PO
     var = _noise_diag(state.m, config.sigma_pos_rw_m, config.sigma_rot_rw_rad,
                       config.sigma_bias_rw_rad) * dt_s
-    if cands is not None and len(cands.distance_m) > 0:
+    fit = None
+    if isinstance(cands, TwistMap):
+        fit = cands.fit(X[:3, 3], q_dot)
+    elif cands is not None and len(cands.distance_m) > 0:
         fit = fit_object_twist(cands, X[:3, 3], q_dot, config.pinv_damping)
-        if fit.rel_residual <= config.predict_max_residual:
-            delta = fit.xi * dt_s
-            X = fr.retract(X, delta)
-            var[:6] += (config.motion_noise_frac * delta) ** 2
+    if fit is not None and fit.rel_residual <= config.predict_max_residual:
+        delta = fit.xi * dt_s
+        X = fr.retract(X, delta)
+        var[:6] += (config.motion_noise_frac * delta) ** 2
     P = state.P.copy()
     _add_diag(P, var)
-    return EkfState(state.stamp_ns + round(dt_s * 1e9), X, state.bias_rad, P)
+    return EkfState._trusted(state.stamp_ns + round(dt_s * 1e9), X, state.bias_rad, P)
 
 
 class Measurement(NamedTuple):

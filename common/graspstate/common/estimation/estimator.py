@@ -165,7 +165,7 @@ class _Memory:
     state: ekf.EkfState | None
     last_fused: StepInputs | None
     last_inputs: StepInputs | None
-    drive: ContactCandidates | None
+    drive: ekf.TwistMap | None
     used: ContactCandidates | None
     forces: F64 | None
     last_stamp: int | None
@@ -267,9 +267,9 @@ class GraspEKF:
         self._state: ekf.EkfState | None = None
         self._last_fused: StepInputs | None = None
         self._last_inputs: StepInputs | None = None  # the previous accepted joint state
-        # What the last fusion step used: its contacts (drive the predictions in between) and
-        # their torque forces (reported with the predicted estimates).
-        self._drive: ContactCandidates | None = None
+        # What the last fusion step used: its contacts (their twist map drives the predictions
+        # in between) and their torque forces (reported with the predicted estimates).
+        self._drive: ekf.TwistMap | None = None
         self._used: ContactCandidates | None = None
         self._forces: F64 | None = None
         self._last_stamp: int | None = None
@@ -570,7 +570,9 @@ class GraspEKF:
             flags.append("no_contacts")
         self._state = res.state
         self._last_fused = inputs
-        self._drive, self._used, self._forces = drive, used, forces
+        self._drive = (None if drive is None or len(drive.distance_m) == 0 else
+                       ekf.TwistMap.of(drive, res.state.X_PO[:3, 3], cfg.pinv_damping))
+        self._used, self._forces = used, forces
         self.stats.fused += 1
         return _Outcome(inputs.stamp_ns, used, forces, flags)
 
