@@ -32,4 +32,7 @@ def test_bench_times_the_pipeline_over_zenoh(capsys) -> None:
     assert [r["rate_hz"] for r in rows] == [200.0, 1000.0]
     for r in rows:  # every joint state answered by an estimate, through three processes
         assert r["received"] == r["sent"] > 0 and r["fusion_steps"] > 0
-        assert 0.0 < r["latency_median_ms"] <= r["latency_p99_ms"] <= r["latency_max_ms"]
+        for prefix in ("latency", "final_latency", "fused_latency"):
+            assert 0.0 < r[f"{prefix}_median_ms"] <= r[f"{prefix}_p99_ms"] <= r[f"{prefix}_max_ms"]
+        # the first estimate of a stamp never comes after its final one
+        assert r["latency_median_ms"] <= r["final_latency_median_ms"]

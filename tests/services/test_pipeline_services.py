@@ -215,17 +215,28 @@ def test_fusion_over_zenoh_equals_the_in_process_estimator(pipeline: Pipeline,
     jss = ketchup.joint_states[:300]
     estimates = Collector(pipeline.router, f"{NS}/fusion/estimate", messages.GraspEstimate)
     _feed_joint_states(pipeline, ketchup, "fusion", jss)
-    estimates.wait(lambda items: len([e for e in items if e.mode == "joints+torque"]) >= len(jss))
+    estimates.wait(lambda items: len({e.stamp_ns for e in items if e.mode == "joints+torque"
+                                      and "interim" not in e.flags}) >= len(jss))
     got = [e for e in estimates.items if e.mode == "joints+torque"]
     estimates.close()
     hand, obj = load_models(ketchup.scene)
     ekf = GraspEKF(hand, obj, ketchup.scene, "joints+torque", contact_messages="fused")
     want = [ekf.step(js) for js in jss]
-    assert [e.stamp_ns for e in got] == [js.stamp_ns for js in jss]
-    for g, w in zip(got, want, strict=True):
+    # Each fusion step's joint state first gets an interim (predicted) estimate, then the fused
+    # one flagged corrected; the last estimate per stamp is the in-process one, bit for bit.
+    final = {e.stamp_ns: e for e in got}
+    assert list(final) == [js.stamp_ns for js in jss]
+    interim = {e.stamp_ns for e in got if "interim" in e.flags}
+    for g, w in zip(final.values(), want, strict=True):
         assert w is not None
         assert g.X_PO == w.X_PO and g.pose_covariance == w.pose_covariance  # bit for bit
-        assert g.contacts == w.contacts and g.flags == w.flags
+        assert g.contacts == w.contacts
+        assert [f for f in g.flags if f != "corrected"] == w.flags
+        assert ("corrected" in g.flags) == (g.stamp_ns in interim)
+        if g.stamp_ns in interim:
+            assert "predicted" not in w.flags  # only fusion steps wait for queries
+    fused = [w for w in want if w is not None and "predicted" not in w.flags]
+    assert len(interim) == len(fused) - 1  # all but the first step (nothing to extrapolate)
 
 
 def test_fusion_rejects_bad_and_out_of_order_input_and_keeps_its_estimate(

@@ -8,10 +8,12 @@ stamp (both clocks are the bench's ``time.perf_counter``): what a controller on 
 waits. At 1 kHz the recorded joint states are re-stamped 1 ms apart (the recorded motion played
 five times as fast); the fusion rate stays the configured one in sensor time.
 
-Reported per rate: median, p99 and max latency (ms), the estimates received of those sent, the
-fusion steps among them (estimates not flagged ``predicted``: predict, contact queries, update),
-whose IEKF iterations make the tail, and the latency of the predicted steps alone (no query:
-transport plus a prediction).
+Reported per rate: median, p99 and max latency (ms) to the first estimate of each stamp (for a
+fusion step, the interim one the fusion service publishes at once:
+:mod:`graspstate.common.estimation.interim`), to its final estimate (the fused one, or a
+predicted one stepped after a fusion step), and to the final estimates of the fusion steps alone
+(predict, contact queries, update: the IEKF iterations make their tail); the final estimates
+received of those sent.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from typing import Any
 import msgspec
 import numpy as np
 import zenoh
+from numpy.typing import NDArray
 
 from graspstate.cli.launch import entry_point
 from graspstate.common import messages, transport
@@ -94,7 +97,8 @@ def _one_rate(router: zenoh.Session, scene: messages.SceneInit, jss: list[Any], 
     n = min(len(jss), int(seconds * rate_hz))
     t0_ns = scene.stamp_ns + run * 10**12  # a new run per rate: a SceneInit with its own stamp
     sent_at: dict[int, float] = {}
-    got: dict[int, tuple[float, bool]] = {}
+    first: dict[int, float] = {}  # stamp -> arrival of its first estimate (interim or final)
+    final: dict[int, tuple[float, bool]] = {}  # stamp -> (arrival, predicted) of the final one
     lock = threading.Lock()
     done = threading.Event()
 
@@ -102,8 +106,10 @@ def _one_rate(router: zenoh.Session, scene: messages.SceneInit, jss: list[Any], 
         t = time.perf_counter()
         est = messages.decode(messages.GraspEstimate, sample.payload.to_bytes())
         with lock:
-            got[est.stamp_ns] = (t, "predicted" in est.flags)
-            if len(got) >= n:
+            first.setdefault(est.stamp_ns, t)
+            if "interim" not in est.flags:
+                final[est.stamp_ns] = (t, "predicted" in est.flags)
+            if len(final) >= n:
                 done.set()
 
     sub = router.declare_subscriber("graspstate/fusion/estimate", on_estimate)
@@ -126,28 +132,36 @@ def _one_rate(router: zenoh.Session, scene: messages.SceneInit, jss: list[Any], 
     pub.undeclare()
     pub_scene.undeclare()
     with lock:
-        pairs = [(got[s][0] - t, got[s][1]) for s, t in sent_at.items() if s in got]
-    lat = np.array([v for v, _ in pairs])
-    predicted = np.array([v for v, was_predicted in pairs if was_predicted])
-    fused = len(pairs) - len(predicted)
-    stats = latency_stats(lat.tolist(), unit="ms", digits=3) if len(lat) else {}
-    pred = latency_stats(predicted.tolist(), unit="ms", digits=3) if len(predicted) else {}
-    return {"rate_hz": rate_hz, "sent": n, "received": len(pairs), "fusion_steps": fused,
-            **{f"latency_{k}": v for k, v in stats.items()},
-            "latency_max_ms": round(float(lat.max()) * 1e3, 3) if len(lat) else None,
-            **{f"predicted_latency_{k}": v for k, v in pred.items()}}
+        firsts = np.array([first[s] - t for s, t in sent_at.items() if s in first])
+        finals = [(final[s][0] - t, final[s][1]) for s, t in sent_at.items() if s in final]
+    lat = np.array([v for v, _ in finals])
+    fused = np.array([v for v, was_predicted in finals if not was_predicted])
+
+    def row(prefix: str, values: NDArray[np.float64]) -> dict[str, Any]:
+        if not len(values):
+            return {}
+        stats = latency_stats(values.tolist(), unit="ms", digits=3)
+        return {**{f"{prefix}_{k}": v for k, v in stats.items()},
+                f"{prefix}_max_ms": round(float(values.max()) * 1e3, 3)}
+
+    return {"rate_hz": rate_hz, "sent": n, "received": len(finals), "fusion_steps": len(fused),
+            **row("latency", firsts), **row("final_latency", lat),
+            **row("fused_latency", fused)}
 
 
 def format_rows(result: dict[str, Any]) -> list[str]:
     """Report lines of :func:`pipeline_latency`."""
     lines = ["joint_state -> estimate over Zenoh (kinematics, torque, fusion as processes; "
-             f"{Path(result['recording']).name}):"]
+             f"{Path(result['recording']).name}), median / p99 / max ms:"]
+    nan = float("nan")
+
+    def cell(r: dict[str, Any], prefix: str) -> str:
+        return (f"{r.get(f'{prefix}_median_ms', nan):.2f} / {r.get(f'{prefix}_p99_ms', nan):.2f}"
+                f" / {r.get(f'{prefix}_max_ms', nan):.2f}")
+
     for r in result["rows"]:
-        nan = float("nan")
-        lines.append(f"  {r['rate_hz']:6.0f} Hz: median {r.get('latency_median_ms', nan):.2f} ms,"
-                     f" p99 {r.get('latency_p99_ms', nan):.2f} ms, max "
-                     f"{r.get('latency_max_ms') or nan:.2f} ms; {r['received']}/{r['sent']}"
-                     f" estimates, {r['fusion_steps']} fusion steps; predicted steps only: "
-                     f"median {r.get('predicted_latency_median_ms', nan):.2f} ms, p99 "
-                     f"{r.get('predicted_latency_p99_ms', nan):.2f} ms")
+        lines.append(f"  {r['rate_hz']:6.0f} Hz: first estimate {cell(r, 'latency')}; final "
+                     f"{cell(r, 'final_latency')}; fusion steps' final "
+                     f"{cell(r, 'fused_latency')}; {r['received']}/{r['sent']} estimates, "
+                     f"{r['fusion_steps']} fusion steps")
     return lines

@@ -222,6 +222,12 @@ class ServiceShell:
         self._declared.append(self.session.declare_subscriber(full, on_sample))
         self._handled.setdefault(full, 0)  # reported from the start: a pacer knows the key
 
+    def post(self, key: str, data: bytes = b"") -> None:
+        """Queue an event of the service's own (e.g. a worker thread's result is ready) for
+        :meth:`inputs`, in order with the samples; not counted as received. ``key`` must not be
+        a subscribed key (use one outside the namespace, e.g. starting with ``@``)."""
+        self._queue.put(Input(key, data, time.perf_counter()))
+
     def queryable(self, suffix: str, answer: Callable[[bytes], bytes]) -> None:
         """Answer queries on ``NS/suffix``: ``answer(request payload) -> reply payload``, run on
         the Zenoh thread (the answers are pure functions of the request). An exception in

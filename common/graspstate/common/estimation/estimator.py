@@ -86,10 +86,11 @@ from graspstate.common.estimation.config import EkfConfig
 from graspstate.common.estimation.contact_source import ContactSource, LocalContacts
 from graspstate.common.estimation.contacts import ContactCandidates
 from graspstate.common.estimation.health import HealthMonitor
+from graspstate.common.estimation.interim import Extrapolator, estimate_message
 from graspstate.common.estimation.pixel_update import pixel_update
 from graspstate.common.estimation.torque import finger_chains
 from graspstate.common.log import get_logger
-from graspstate.common.messages import FeatureSet, GraspEstimate, JointState, Pose, SceneInit
+from graspstate.common.messages import FeatureSet, GraspEstimate, JointState, SceneInit
 from graspstate.common.models.hand import HandModel
 from graspstate.common.models.objects import ObjectModel
 from graspstate.common.vision.camera import PinholeCamera
@@ -628,18 +629,30 @@ class GraspEKF:
 
     def _estimate(self, stamp_ns: int, used: ContactCandidates | None, forces: F64 | None,
                   flags: list[str]) -> GraspEstimate:
-        st = self._state
-        assert st is not None
-        contacts = []
-        if (used is not None and self.contact_messages and len(used.distance_m)
-                and not (self.contact_messages == "fused" and "predicted" in flags)):
-            contacts = used.to_messages(self.hand, forces)
+        assert self._state is not None
         self._seq += 1
-        health = self.health.report(stamp_ns)
-        return GraspEstimate(
-            stamp_ns=stamp_ns, seq=self._seq, mode=self.mode.value,
-            X_PO=Pose.from_matrix(st.X_PO),
-            pose_covariance=st.P[:6, :6].ravel().tolist(), bias_rad=st.bias_rad.tolist(),
-            bias_std_rad=st.bias_std_rad.tolist(), contacts=contacts, flags=flags,
-            health=health.state.value, nis_ratio=health.nis_ratio, nis_bound=health.nis_bound,
-            features_fused=health.features_fused, features_gated=health.features_gated)
+        return estimate_message(self.mode.value, self.hand, stamp_ns, self._state, self._seq,
+                                self.health, used, forces, flags, self.contact_messages)
+
+    # --- interim estimates ------------------------------------------------------------------
+
+    def fusion_due(self, stamp_ns: int) -> bool:
+        """Whether a joint state stamped ``stamp_ns`` would be a fusion step (contact queries and
+        an update) rather than a predicted one; False for the first joint state, rejected
+        stamps and the modes without contacts."""
+        if self.mode in (Mode.RIGID, Mode.VISION_PNP) or self._last_fused is None:
+            return False
+        if self._last_stamp is not None and stamp_ns <= self._last_stamp:
+            return False
+        return stamp_ns - self._last_fused.stamp_ns >= self.config.update_period_ns
+
+    def extrapolator(self) -> Extrapolator:
+        """Interim estimates from the current state, for the joint states that arrive while a
+        fusion step runs (:mod:`graspstate.common.estimation.interim`)."""
+        if self._state is None or self._last_inputs is None:
+            raise RuntimeError("GraspEKF.extrapolator: no joint state stepped yet")
+        return Extrapolator(mode=self.mode.value, hand=self.hand, config=self.config,
+                            state=self._state, last_inputs=self._last_inputs, drive=self._drive,
+                            used=self._used, forces=self._forces, health=self.health.copy(),
+                            seq=self._seq, contact_messages=self.contact_messages,
+                            inputs_of=self._inputs)

@@ -34,6 +34,7 @@ import msgspec
 from graspstate.common.estimation.config import EkfConfig
 from graspstate.common.estimation.contact_source import ContactSource
 from graspstate.common.estimation.estimator import GraspEKF, Mode
+from graspstate.common.estimation.interim import Extrapolator
 from graspstate.common.messages import (
     CameraInfo,
     EstimateView,
@@ -186,6 +187,19 @@ class FusionCore:
         if outcome.status in ("too_old", "future", "before_start"):
             return Handled(corrected, rejected=outcome.status)
         return Handled(corrected)
+
+    # --- interim estimates ------------------------------------------------------------------
+    def fusion_due(self, js: JointState) -> bool:
+        """Whether stepping ``js`` would run a fusion step (contact queries, an update)."""
+        run = self.run
+        return (run is not None and isinstance(run.filter, GraspEKF)
+                and run.filter.fusion_due(js.stamp_ns))
+
+    def extrapolator(self) -> Extrapolator:
+        """Interim estimates for the joint states that arrive while a fusion step runs
+        (:mod:`graspstate.common.estimation.interim`); only when :meth:`fusion_due`."""
+        assert self.run is not None and isinstance(self.run.filter, GraspEKF)
+        return self.run.filter.extrapolator()
 
     # --- reads ------------------------------------------------------------------------------
     def camera_for(self, camera_id: str, stamp_ns: int) -> PinholeCamera | None:

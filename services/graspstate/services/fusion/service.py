@@ -24,11 +24,17 @@ from __future__ import annotations
 import argparse
 import threading
 import time
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
+from typing import Any
+
+import msgspec
 
 from graspstate.common import messages
 from graspstate.common.estimation.config import EkfConfig
 from graspstate.common.estimation.contact_source import ContactSourceError
 from graspstate.common.estimation.estimator import Mode
+from graspstate.common.estimation.interim import Extrapolator
 from graspstate.common.log import get_logger
 from graspstate.services.fusion.core import FusionCore, Handled
 from graspstate.services.fusion.remote_contacts import Queriers, RemoteContacts
@@ -64,6 +70,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="which estimates list their contacts: those of fusion steps "
                              "(default), every one (a predicted estimate repeats the last "
                              "step's), or none")
+    parser.add_argument("--interim", action=argparse.BooleanOptionalAction, default=True,
+                        help="publish an interim (predicted) estimate at once for a joint state "
+                             "whose fusion step is still waiting for its contact queries, and "
+                             "the fused one after it, flagged corrected (default: on)")
     add_key_arguments(parser, INPUTS, OUTPUTS)
 
 
@@ -119,29 +129,108 @@ def _serve(args: argparse.Namespace, shell: ServiceShell, mode: Mode, config: Ek
                  if v not in (messages.CameraInfo, messages.FeatureSet)}
     for key in kinds:
         shell.subscribe(key)
-    warn = _Throttled()
-    log.info("fusion %s: %s contacts", mode.value, args.contacts)
-    for item in shell.inputs():
-        stamp = 0
+    log.info("fusion %s: %s contacts%s", mode.value, args.contacts,
+             ", interim estimates" if args.interim else "")
+    _Loop(shell, core, kinds, estimates, lock, interim=args.interim).run()
+    return 0
+
+
+class _Loop:
+    """The main loop: inputs in arrival order through the core, estimates published.
+
+    With ``interim``, a fusion step runs on a worker thread (its time is mostly the wait for the
+    contact queries) while the main thread publishes an interim estimate for that joint state
+    and for every one arriving meanwhile (:mod:`graspstate.common.estimation.interim`), keeping
+    them (and every other input) in a backlog. When the step is done, its estimates and then the
+    backlog's, stepped by the core in arrival order, are published; those whose stamp had an
+    interim estimate are flagged ``corrected``. The core sees exactly the inputs and order it
+    would without interim estimates, so the last estimate per stamp is unchanged.
+    """
+
+    DONE = "@fusion/step-done"  # the worker's wake-up (not a Zenoh key)
+
+    def __init__(self, shell: ServiceShell, core: FusionCore,
+                 kinds: dict[str, type[messages.Message]], estimates: Any,
+                 lock: threading.Lock, *, interim: bool) -> None:
+        self.shell, self.core, self.kinds, self.estimates = shell, core, kinds, estimates
+        self.lock, self.interim = lock, interim
+        self.warn = _Throttled()
+        self.pool = ThreadPoolExecutor(1, thread_name_prefix="fusion-step")
+        self.job: Future[Handled] | None = None
+        self.job_item: tuple[Input, int] | None = None
+        self.extrapolator: Extrapolator | None = None
+        self.backlog: deque[tuple[Input, messages.Message]] = deque()
+        self.interim_stamps: set[int] = set()
+
+    def run(self) -> None:
         try:
-            msg: messages.Message = messages.decode(kinds[item.key], item.data)
-            stamp = msg.stamp_ns
-            with lock:
-                handled = _dispatch(core, item, msg)
-        except messages.MessageError as exc:
-            handled = Handled(rejected="bad_message")
-            warn.warn("bad_message", f"{item.key}: {exc}")
+            for item in self.shell.inputs():
+                if item.key == self.DONE:
+                    self._finish()
+                    continue
+                try:
+                    msg: messages.Message = messages.decode(self.kinds[item.key], item.data)
+                except messages.MessageError as exc:
+                    self.warn.warn("bad_message", f"{item.key}: {exc}")
+                    self.shell.handled(item, 0, rejected="bad_message")
+                    continue
+                if self.job is not None:
+                    self._meanwhile(item, msg)
+                else:
+                    self._process(item, msg)
+        finally:
+            self.pool.shutdown(wait=True)
+
+    def _meanwhile(self, item: Input, msg: messages.Message) -> None:
+        if isinstance(msg, messages.JointState):
+            self._interim(msg)
+        self.backlog.append((item, msg))
+
+    def _interim(self, js: messages.JointState) -> None:
+        assert self.extrapolator is not None
+        est = self.extrapolator.step(js)
+        if est is not None:
+            self.shell.publish(self.estimates, est)
+            self.interim_stamps.add(est.stamp_ns)
+
+    def _process(self, item: Input, msg: messages.Message) -> None:
+        if self.interim and isinstance(msg, messages.JointState) and self.core.fusion_due(msg):
+            self.extrapolator = self.core.extrapolator()
+            self._interim(msg)
+            self.job_item = (item, msg.stamp_ns)
+            self.job = self.pool.submit(self._handle, item, msg)
+            self.job.add_done_callback(lambda _: self.shell.post(self.DONE))
+            return
+        self._publish(item, msg.stamp_ns, self._handle(item, msg))
+
+    def _finish(self) -> None:
+        assert self.job is not None and self.job_item is not None
+        handled, (item, stamp) = self.job.result(), self.job_item
+        self.job = self.job_item = self.extrapolator = None
+        self._publish(item, stamp, handled)
+        while self.backlog and self.job is None:
+            self._process(*self.backlog.popleft())
+
+    def _handle(self, item: Input, msg: messages.Message) -> Handled:
+        try:
+            with self.lock:
+                return _dispatch(self.core, item, msg)
         except ContactSourceError as exc:
-            handled = Handled(rejected="contacts_unavailable")
-            warn.warn("contacts_unavailable", f"step at {stamp} ns not fused: {exc}")
+            self.warn.warn("contacts_unavailable", f"step at {msg.stamp_ns} ns not fused: {exc}")
+            return Handled(rejected="contacts_unavailable")
+
+    def _publish(self, item: Input, stamp: int, handled: Handled) -> None:
         for est in handled.estimates:
-            shell.publish(estimates, est)
+            if est.stamp_ns in self.interim_stamps and "corrected" not in est.flags:
+                est = msgspec.structs.replace(est, flags=[*est.flags, "corrected"])
+            self.interim_stamps.discard(est.stamp_ns)
+            self.shell.publish(self.estimates, est)
         if handled.rejected == "source_not_fused":  # another source's sets on the same key
             log.debug("%s at %d ns: %s", item.key, stamp, handled.rejected)
         elif handled.rejected is not None:
-            warn.warn(handled.rejected, f"{item.key} at {stamp} ns rejected: {handled.rejected}")
-        shell.handled(item, stamp, rejected=handled.rejected)
-    return 0
+            self.warn.warn(handled.rejected,
+                           f"{item.key} at {stamp} ns rejected: {handled.rejected}")
+        self.shell.handled(item, stamp, rejected=handled.rejected)
 
 
 def _dispatch(core: FusionCore, item: Input, msg: messages.Message) -> Handled:
