@@ -273,7 +273,12 @@ HEALTH_STATES = ("ok", "degraded", "lost")
 class GraspEstimate(Message, tag="GraspEstimate"):
     """The estimated grasp state: object pose ``X_PO``, the 6x6 covariance of its error
     ``(dp, dtheta)`` (m, rad; see frames), joint biases (rad) with their standard deviations, the
-    contacts used in the last update, and health flags (e.g. ``"no_contacts"``)."""
+    contacts used in the last update, and flags: ``initial`` (the first step), ``predicted`` (no
+    update at this joint state), ``interim`` (published while the fusion step of this stamp, or
+    of an earlier one, was still running: a later estimate of the same stamp replaces it),
+    ``corrected`` (replaces an estimate already published for this stamp: after an interim one,
+    or re-run by a late feature set's rollback), ``gated``, ``no_contacts``, ``no_torque``.
+    For each stamp the last estimate published is the one to use."""
 
     mode: str
     X_PO: Pose
