@@ -38,7 +38,7 @@ M = TypeVar("M", bound=messages.Message)
 NODES = {  # node id -> argv after `service`
     "kinematics": ["kinematics"],
     "torque": ["torque"],
-    "fusion": ["fusion", "--estimator", "joints+torque", "--node", "fusion"],
+    "fusion": ["fusion", "--estimator", "joints+torque", "--node", "fusion", "--interim"],
     "fusion-tag": ["fusion", "--estimator", "joints+torque+apriltag", "--node", "fusion-tag",
                    "--output-view", "fusion/tag/view", "--status-period", "0.3"],
     "vision": ["vision", "--sources", "apriltag"],
@@ -237,6 +237,41 @@ def test_fusion_over_zenoh_equals_the_in_process_estimator(pipeline: Pipeline,
             assert "predicted" not in w.flags  # only fusion steps wait for queries
     fused = [w for w in want if w is not None and "predicted" not in w.flags]
     assert len(interim) == len(fused) - 1  # all but the first step (nothing to extrapolate)
+
+
+def test_interim_estimates_in_real_time_end_as_the_in_process_estimator(
+        pipeline: Pipeline, ketchup: Recorded) -> None:
+    """Joint states at the recorded 200 Hz on the wall clock (not in lockstep): while a fusion
+    step waits for its queries the next joint states get interim estimates, and the last
+    estimate per stamp is still the in-process one, bit for bit."""
+    jss = ketchup.joint_states[250:650]  # the grasp closing: fusion steps with contacts
+    rerun = msgspec.structs.replace(ketchup.scene, stamp_ns=ketchup.scene.stamp_ns + 2)
+    _feed_joint_states(pipeline, ketchup, "fusion", [], scene=rerun)
+    estimates = Collector(pipeline.router, f"{NS}/fusion/estimate", messages.GraspEstimate)
+    pub = transport.declare_publisher(pipeline.router, f"{NS}/hand/joint_state", block=True)
+    time.sleep(0.3)
+    start = time.perf_counter()
+    for i, js in enumerate(jss):
+        while time.perf_counter() < start + i * 0.005:
+            time.sleep(0.0005)
+        pub.put(messages.encode(js))
+    mode = "joints+torque"
+    estimates.wait(lambda items: len({e.stamp_ns for e in items if e.mode == mode
+                                      and "interim" not in e.flags}) >= len(jss))
+    got = [e for e in estimates.items if e.mode == mode]
+    estimates.close()
+    pub.undeclare()
+    hand, obj = load_models(ketchup.scene)
+    ekf = GraspEKF(hand, obj, rerun, mode, contact_messages="fused")
+    want = [ekf.step(js) for js in jss]
+    final = {e.stamp_ns: e for e in got}
+    assert list(final) == [js.stamp_ns for js in jss]
+    for g, w in zip(final.values(), want, strict=True):
+        assert w is not None and "interim" not in g.flags
+        assert g.X_PO == w.X_PO and g.pose_covariance == w.pose_covariance  # bit for bit
+    interim = [e for e in got if "interim" in e.flags]
+    assert interim, "no fusion step ran on the worker"
+    assert all("corrected" in final[e.stamp_ns].flags for e in interim)
 
 
 def test_fusion_rejects_bad_and_out_of_order_input_and_keeps_its_estimate(

@@ -50,8 +50,10 @@ def _free_port() -> int:
 
 
 def pipeline_latency(recording: Path, rates_hz: tuple[float, ...] = (200.0, 1000.0),
-                     seconds: float = 8.0, log_dir: Path | None = None) -> dict[str, Any]:
-    """Latency rows (one per rate) of the joint modes' pipeline on ``recording``'s joint states."""
+                     seconds: float = 8.0, log_dir: Path | None = None,
+                     fusion_args: tuple[str, ...] = ()) -> dict[str, Any]:
+    """Latency rows (one per rate) of the joint modes' pipeline on ``recording``'s joint states;
+    ``fusion_args``: more flags for the fusion service (e.g. ``--no-interim``)."""
     import subprocess
     import tempfile
 
@@ -69,7 +71,9 @@ def pipeline_latency(recording: Path, rates_hz: tuple[float, ...] = (200.0, 1000
         procs = []
         for node, argv in NODES:
             out = stack.enter_context(open(logs / f"{node}.log", "wb"))
-            procs.append(subprocess.Popen([*entry_point(), "service", *argv, "--connect", ep],
+            extra = list(fusion_args) if node == "fusion" else []
+            procs.append(subprocess.Popen([*entry_point(), "service", *argv, *extra,
+                                           "--connect", ep],
                                           stdout=out, stderr=subprocess.STDOUT))
         stack.callback(_stop, procs)
         missing = transport.wait_for_tokens(

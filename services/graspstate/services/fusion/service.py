@@ -70,10 +70,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="which estimates list their contacts: those of fusion steps "
                              "(default), every one (a predicted estimate repeats the last "
                              "step's), or none")
-    parser.add_argument("--interim", action=argparse.BooleanOptionalAction, default=True,
-                        help="publish an interim (predicted) estimate at once for a joint state "
-                             "whose fusion step is still waiting for its contact queries, and "
-                             "the fused one after it, flagged corrected (default: on)")
+    parser.add_argument("--interim", action=argparse.BooleanOptionalAction, default=False,
+                        help="run fusion steps on a worker thread and publish an interim "
+                             "(predicted) estimate at once for each joint state that arrives "
+                             "while one runs, the fused ones after it flagged corrected "
+                             "(default: off; measured in docs/results.md, pipeline issue)")
     add_key_arguments(parser, INPUTS, OUTPUTS)
 
 
@@ -140,11 +141,12 @@ class _Loop:
 
     With ``interim``, a fusion step runs on a worker thread (its time is mostly the wait for the
     contact queries) while the main thread publishes an interim estimate for that joint state
-    and for every one arriving meanwhile (:mod:`graspstate.common.estimation.interim`), keeping
-    them (and every other input) in a backlog. When the step is done, its estimates and then the
-    backlog's, stepped by the core in arrival order, are published; those whose stamp had an
-    interim estimate are flagged ``corrected``. The core sees exactly the inputs and order it
-    would without interim estimates, so the last estimate per stamp is unchanged.
+    and for every one arriving meanwhile (:mod:`graspstate.common.estimation.interim`; only the
+    newest when several are queued), keeping them (and every other input) in a backlog. When
+    the step is done, its estimates and then the backlog's, stepped by the core in arrival
+    order, are published; those whose stamp had an interim estimate are flagged ``corrected``.
+    The core sees exactly the inputs and order it would without interim estimates, so the last
+    estimate per stamp is unchanged.
     """
 
     DONE = "@fusion/step-done"  # the worker's wake-up (not a Zenoh key)
@@ -182,7 +184,10 @@ class _Loop:
             self.pool.shutdown(wait=True)
 
     def _meanwhile(self, item: Input, msg: messages.Message) -> None:
-        if isinstance(msg, messages.JointState):
+        # Only the newest joint state gets an interim estimate: with more inputs queued this
+        # one is stale already, and skipping it keeps the main thread from falling behind
+        # (the extrapolator predicts the next one over the longer interval).
+        if isinstance(msg, messages.JointState) and self.shell.queue_depth() == 0:
             self._interim(msg)
         self.backlog.append((item, msg))
 
@@ -194,7 +199,13 @@ class _Loop:
             self.interim_stamps.add(est.stamp_ns)
 
     def _process(self, item: Input, msg: messages.Message) -> None:
-        if self.interim and isinstance(msg, messages.JointState) and self.core.fusion_due(msg):
+        # A step goes to the worker only when the loop has caught up (nothing queued, no
+        # backlog): behind, the interim estimates would be stale at once and their cost
+        # (a prediction and a message each, the fused estimates published twice) would only
+        # put the loop further behind; it then steps as without them until it catches up.
+        caught_up = not self.backlog and self.shell.queue_depth() == 0
+        if (self.interim and caught_up and isinstance(msg, messages.JointState)
+                and self.core.fusion_due(msg)):
             self.extrapolator = self.core.extrapolator()
             self._interim(msg)
             self.job_item = (item, msg.stamp_ns)
