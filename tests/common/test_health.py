@@ -81,3 +81,20 @@ def test_bound_is_the_chi_square_quantile() -> None:
         for p in (0.99, 0.999):
             exact = chi2.ppf(p, dof) / dof
             assert _bound(dof, p) == pytest.approx(exact, rel=1e-3), (dof, p)
+
+
+def test_snapshot_is_shared_until_the_next_add_and_never_changes() -> None:
+    """The history's snapshots of predicted steps share one copy; an add makes a new one and
+    leaves the old one as it was."""
+    h = HealthMonitor()
+    h.add(1_000_000, 3.0, 3, 0)
+    a = h.snapshot()
+    assert h.snapshot() is a
+    before = a.report(1_000_000)
+    h.add(2_000_000, 300.0, 3, 1)
+    h.add_features(2_000_000, 5, 2)
+    b = h.snapshot()
+    assert b is not a
+    assert a.report(1_000_000) == before  # the old snapshot did not see the adds
+    assert b.report(2_000_000).state != before.state
+    assert b.report(2_000_000).features_gated == 2

@@ -323,7 +323,7 @@ class GraspEKF:
 
     def _snapshot(self) -> _Memory:
         return _Memory(self._state, self._last_fused, self._last_inputs, self._drive, self._used,
-                       self._forces, self._last_stamp, self.health.copy())
+                       self._forces, self._last_stamp, self.health.snapshot())
 
     def _restore(self, m: _Memory) -> None:
         self._state, self._last_fused, self._last_inputs = m.state, m.last_fused, m.last_inputs

@@ -99,10 +99,12 @@ class HealthMonitor:
         self._features: deque[tuple[int, int, int]] = deque()  # stamp, fused, gated
         self._features_fused = 0
         self._features_gated = 0
+        self._snapshot: HealthMonitor | None = None  # the copy :meth:`snapshot` hands out
 
     def add_features(self, stamp_ns: int, fused: int, gated: int) -> None:
         """One feature set: how many features were fused and how many gated. Counted in the
         report, not in the state: a gated wrong match is the gate doing its work."""
+        self._snapshot = None
         self._features.append((stamp_ns, fused, gated))
         self._features_fused += fused
         self._features_gated += gated
@@ -115,6 +117,7 @@ class HealthMonitor:
     def add(self, stamp_ns: int, nis_sum: float, dof: int, gated: int) -> None:
         """One fusion step: the summed NIS of the fused contacts, their rows, and how many
         penetrating contacts the gate left out."""
+        self._snapshot = None
         self._window.append((stamp_ns, nis_sum, dof, gated))
         self._nis += nis_sum
         self._dof += dof
@@ -135,6 +138,14 @@ class HealthMonitor:
         out._features = deque(self._features)
         out._features_fused, out._features_gated = self._features_fused, self._features_gated
         return out
+
+    def snapshot(self) -> HealthMonitor:
+        """A copy for a history of snapshots: the same object until the next ``add`` (the
+        predicted steps between two fusion steps add nothing, so their snapshots share one).
+        It must not be added to; :meth:`copy` it to go on from it."""
+        if self._snapshot is None:
+            self._snapshot = self.copy()
+        return self._snapshot
 
     def report(self, stamp_ns: int) -> HealthReport:
         """The health at ``stamp_ns`` (the newest step's stamp or later)."""
