@@ -264,9 +264,9 @@ def test_interim_estimates_in_real_time_end_as_the_in_process_estimator(
     hand, obj = load_models(ketchup.scene)
     ekf = GraspEKF(hand, obj, rerun, mode, contact_messages="fused")
     want = [ekf.step(js) for js in jss]
-    final = {e.stamp_ns: e for e in got}
-    assert list(final) == [js.stamp_ns for js in jss]
-    for g, w in zip(final.values(), want, strict=True):
+    final = {e.stamp_ns: e for e in got}  # the last per stamp (an interim estimate of a
+    assert sorted(final) == [js.stamp_ns for js in jss]  # newer stamp may come before it)
+    for g, w in zip((final[js.stamp_ns] for js in jss), want, strict=True):
         assert w is not None and "interim" not in g.flags
         assert g.X_PO == w.X_PO and g.pose_covariance == w.pose_covariance  # bit for bit
     interim = [e for e in got if "interim" in e.flags]

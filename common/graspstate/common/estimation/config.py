@@ -148,7 +148,7 @@ class EkfConfig:
     iterations: int = 10
     iterate_tol_m: float = 0.001
     iterate_tol_rad: float = 0.01
-    # Each relinearisation's step must be smaller than the last one's times this factor (both
+    # A relinearisation's step must not be longer than the last one's times this factor (both
     # in units of the tolerances), else the iterates stopped converging and the step ends with
     # the update at the last iterate; null: iterate to the cap. Chosen on the tuning set
     # (14 runs x 3 draws): 1.0 changes the median error of no run and the mean of the
@@ -360,8 +360,8 @@ PARAMETERS: Mapping[str, ParameterSpec] = {
     "iterations": ParameterSpec("update", "most IEKF iterations per fusion step", "int", low=1),
     "iterate_tol_m": _pos("update", "iterate again while an update moves farther (m)"),
     "iterate_tol_rad": _pos("update", "iterate again while an update turns farther (rad)"),
-    "iterate_shrink": _pos("update", "each IEKF step must shrink by this factor, else the "
-                           "iterates stalled and stop; null: no check", optional=True),
+    "iterate_shrink": _pos("update", "an IEKF step longer than the last one times this "
+                           "factor stops the iterations; null: no check", optional=True),
     "eig_floor": _nonneg("update", "smallest eigenvalue kept in P (m^2, rad^2)"),
     "pinv_damping": _nonneg("update", "Tikhonov damping of the grasp matrix pseudo-inverse (m^2)"),
     "predict_min_penetration_m": ParameterSpec(

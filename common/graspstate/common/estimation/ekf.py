@@ -211,7 +211,7 @@ def object_twist(cands: ContactsLike, p_PO: F64, q_dot_rad_s: F64, damping: floa
 
 @dataclass(frozen=True, slots=True)
 class TwistMap:
-    """:func:`fit_object_twist` for fixed contacts as two matrices, so that the joint states
+    """:func:`fit_object_twist` for fixed contacts as three matrices, so that the joint states
     between two fusion steps (which all move the object with the same contacts) cost three
     small products each instead of a least-squares solve.
 

@@ -39,7 +39,7 @@ corrected one. A fusion step:
    an update moves the state more than ``iterate_tol_m`` / ``iterate_tol_rad`` (a large error,
    a deep penetration), the contacts and torque contacts are found again at the update's
    result and the update redone from the prior there, up to ``iterations`` times (IEKF), and
-   only while each step is shorter than the last (``iterate_shrink``): when the contact set
+   only while no step is longer than the last (``iterate_shrink``): when the contact set
    flips between iterates they cycle instead of converging, and the step ends there.
 
 ``rigid`` is the baseline without in-hand localisation: the pose stays at the initial estimate.

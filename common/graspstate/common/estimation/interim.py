@@ -6,11 +6,11 @@ not wait for them: :meth:`GraspEKF.extrapolator
 <graspstate.common.estimation.estimator.GraspEKF.extrapolator>` hands out an
 :class:`Extrapolator`, a copy of what a predicted step reads (posterior, the last joint state,
 the twist map of the last fusion step's contacts, the health window), which predicts each new
-joint state exactly as a predicted step would, from the estimate before the fusion step, without
-touching the estimator. Its estimates are flagged ``predicted`` and ``interim``; once the fusion
-step is done the estimator steps the same joint states itself and those estimates (flagged
-``corrected`` by the service) replace the interim ones, so the last estimate published for a
-stamp is the one an offline run gives.
+joint state as a predicted step would (over a longer interval when joint states were skipped),
+from the estimate before the fusion step, without touching the estimator. Its estimates are
+flagged ``predicted`` and ``interim``; once the fusion step is done the estimator steps the
+same joint states itself and those estimates (flagged ``corrected`` by the service) replace the
+interim ones, so the last estimate published for a stamp is the one an offline run gives.
 
 An interim estimate carries the ``seq`` of the estimate it was extrapolated from.
 """

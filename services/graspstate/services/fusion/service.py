@@ -13,7 +13,11 @@ rendered view). Status ``NS/status/<node>``, progress ``NS/progress/<node>``, li
 
 Inputs are handled one at a time in arrival order on the main thread
 (:mod:`graspstate.services.shell`); the estimator core is
-:class:`graspstate.services.fusion.core.FusionCore`. A message that does not decode, a joint
+:class:`graspstate.services.fusion.core.FusionCore`. With ``--interim`` a fusion step runs on a
+worker thread while the main thread publishes interim (predicted) estimates for the joint
+states arriving meanwhile and keeps every input in a backlog; the step's and the backlog's
+estimates follow, those replacing an interim one flagged ``corrected`` (:class:`_Loop`). The
+core still sees one input at a time in arrival order. A message that does not decode, a joint
 state out of order, a feature set too old, a step whose contact query fails: counted under
 ``rejected`` by reason, logged (once per reason per second at most), the estimate unchanged.
 Exit 2 with one line on a bad ``--estimator`` or configuration.
@@ -161,7 +165,8 @@ class _Loop:
         self.job: Future[Handled] | None = None
         self.job_item: tuple[Input, int] | None = None
         self.extrapolator: Extrapolator | None = None
-        self.backlog: deque[tuple[Input, messages.Message]] = deque()
+        # (input, decoded message, or None for one that did not decode), in arrival order
+        self.backlog: deque[tuple[Input, messages.Message | None]] = deque()
         self.interim_stamps: set[int] = set()
 
     def run(self) -> None:
@@ -170,20 +175,28 @@ class _Loop:
                 if item.key == self.DONE:
                     self._finish()
                     continue
+                msg: messages.Message | None
                 try:
-                    msg: messages.Message = messages.decode(self.kinds[item.key], item.data)
+                    msg = messages.decode(self.kinds[item.key], item.data)
                 except messages.MessageError as exc:
                     self.warn.warn("bad_message", f"{item.key}: {exc}")
-                    self.shell.handled(item, 0, rejected="bad_message")
-                    continue
+                    msg = None
                 if self.job is not None:
                     self._meanwhile(item, msg)
                 else:
                     self._process(item, msg)
         finally:
+            # Shutting down during a step: its result and the backlog are still published
+            # (each input counted once), stepped here without a worker.
+            self.interim = False
+            if self.job is not None and self.job.exception() is None:  # waits for the step
+                self._finish()
             self.pool.shutdown(wait=True)
 
-    def _meanwhile(self, item: Input, msg: messages.Message) -> None:
+    def _meanwhile(self, item: Input, msg: messages.Message | None) -> None:
+        if isinstance(msg, messages.SceneInit):
+            # A new run may start behind it: no interim estimates from the old run's state.
+            self.extrapolator = None
         # Only the newest joint state gets an interim estimate: with more inputs queued this
         # one is stale already, and skipping it keeps the main thread from falling behind
         # (the extrapolator predicts the next one over the longer interval).
@@ -192,13 +205,17 @@ class _Loop:
         self.backlog.append((item, msg))
 
     def _interim(self, js: messages.JointState) -> None:
-        assert self.extrapolator is not None
+        if self.extrapolator is None or js.stamp_ns in self.interim_stamps:
+            return
         est = self.extrapolator.step(js)
         if est is not None:
             self.shell.publish(self.estimates, est)
             self.interim_stamps.add(est.stamp_ns)
 
-    def _process(self, item: Input, msg: messages.Message) -> None:
+    def _process(self, item: Input, msg: messages.Message | None) -> None:
+        if msg is None:
+            self.shell.handled(item, 0, rejected="bad_message")
+            return
         # A step goes to the worker only when the loop has caught up (nothing queued, no
         # backlog): behind, the interim estimates would be stale at once and their cost
         # (a prediction and a message each, the fused estimates published twice) would only
@@ -218,6 +235,10 @@ class _Loop:
         assert self.job is not None and self.job_item is not None
         handled, (item, stamp) = self.job.result(), self.job_item
         self.job = self.job_item = self.extrapolator = None
+        if handled.rejected is not None:
+            # Not stepped (e.g. the contact services did not answer): its interim estimate
+            # stays the last one of its stamp, flagged interim.
+            self.interim_stamps.discard(stamp)
         self._publish(item, stamp, handled)
         while self.backlog and self.job is None:
             self._process(*self.backlog.popleft())
