@@ -17,7 +17,8 @@ Times, in one run (compare the ratios; the machine is shared):
   rendering the virtual view and matching it, at the true pose moved by 5 mm / 3 deg;
 - on the same recording, fusing a feature set that arrives ``LATE_MS`` (300 ms) after its
   capture: ``GraspEKF.fuse_features`` in ``joints+torque+apriltag``, the rollback and the re-run
-  of every later joint state included (median, p99, and the events re-run per set);
+  of every later joint state included (median, p99, and the events re-run per set), with the
+  joint states as recorded and resampled at 1 kHz (:func:`upsampled`);
 - on the same recording, joint_state -> estimate over Zenoh with kinematics, torque and fusion
   as their own processes, at 200 Hz and 1 kHz (``--pipeline-seconds`` each; 0 skips it):
   :mod:`graspstate.cli.bench_pipeline`.
