@@ -117,8 +117,8 @@ class Pose(msgspec.Struct, forbid_unknown_fields=True):
     def from_matrix(cls, X_AB: ArrayLike) -> Pose:
         """The pose of the homogeneous transform ``X_AB`` (4, 4)."""
         X = np.asarray(X_AB, dtype=float)
-        return cls(p_m=[float(v) for v in X[:3, 3]],
-                   quat_wxyz=[float(v) for v in frames.quat_wxyz_from_matrix(X[:3, :3])])
+        return cls(p_m=X[:3, 3].tolist(),
+                   quat_wxyz=frames.quat_wxyz_from_matrix(X[:3, :3]).tolist())
 
     def matrix(self) -> NDArray[np.float64]:
         """This pose as a homogeneous transform (4, 4)."""
@@ -306,18 +306,18 @@ class GraspEstimate(Message, tag="GraspEstimate"):
         _length("pose_covariance", self.pose_covariance, 36)
         _finite("pose_covariance", self.pose_covariance)
         c = self.pose_covariance
-        scale = max(abs(v) for v in c)
+        tol = 1e-9 * max(max(c), -min(c))  # builtins, not a generator: this runs per message
         for i in range(6):
             if c[7 * i] < 0.0:
                 raise ValueError(f"field `pose_covariance`[{7 * i}] (diagonal) is {c[7 * i]}, "
                                  f"expected >= 0")
             for j in range(i + 1, 6):
-                if abs(c[6 * i + j] - c[6 * j + i]) > 1e-9 * scale:
+                if abs(c[6 * i + j] - c[6 * j + i]) > tol:
                     raise ValueError(f"field `pose_covariance` is not symmetric at ({i}, {j})")
         _length("bias_std_rad", self.bias_std_rad, len(self.bias_rad))
         _finite("bias_rad", self.bias_rad)
         _finite("bias_std_rad", self.bias_std_rad)
-        if any(v < 0.0 for v in self.bias_std_rad):
+        if self.bias_std_rad and min(self.bias_std_rad) < 0.0:
             raise ValueError("field `bias_std_rad` has a negative standard deviation")
 
 
