@@ -283,6 +283,15 @@ def predict(state: EkfState, q_dot_rad_s: ArrayLike, dt_s: float,
     return EkfState._trusted(state.stamp_ns + round(dt_s * 1e9), X, state.bias_rad, P)
 
 
+def predict_between(state: EkfState, q_from_rad: F64, stamp_from_ns: int, q_to_rad: F64,
+                    stamp_to_ns: int, cands: ContactsLike | TwistMap | None,
+                    config: EkfConfig) -> EkfState:
+    """:func:`predict` from one joint state (measured joints, rad; stamp, ns) to the next: the
+    joint velocities are their difference over the time between them."""
+    dt = (stamp_to_ns - stamp_from_ns) * 1e-9
+    return predict(state, (q_to_rad - q_from_rad) / dt, dt, cands, config)
+
+
 class Measurement(NamedTuple):
     """Contact rows at one linearisation point: ``h`` (r,), ``H`` (r, 6+m), rows per contact."""
 

@@ -376,8 +376,7 @@ class GraspEKF:
             self._state = ekf.initial_state(inputs.stamp_ns, self._X_init, len(self._names),
                                             s.sigma_pos_m, s.sigma_rot_rad, s.sigma_bias_rad)
             out = self._fuse(inputs, first=True)
-        elif (self.mode is not Mode.RIGID and self._last_fused is not None
-              and inputs.stamp_ns - self._last_fused.stamp_ns < self.config.update_period_ns):
+        elif self._predicted_only(inputs.stamp_ns):
             self.stats.predicted += 1
             out = self._predict_only(inputs)
         else:
@@ -525,9 +524,8 @@ class GraspEKF:
         else:
             last = self._last_inputs
             assert last is not None
-            dt = (inputs.stamp_ns - last.stamp_ns) * 1e-9
-            q_dot = (inputs.q_meas_rad - last.q_meas_rad) / dt
-            prior = ekf.predict(post, q_dot, dt, drive, cfg)
+            prior = ekf.predict_between(post, last.q_meas_rad, last.stamp_ns, inputs.q_meas_rad,
+                                        inputs.stamp_ns, drive, cfg)
         # Linearised where the contacts were computed: the last posterior, at the new stamp.
         at = ekf.EkfState(prior.stamp_ns, post.X_PO, post.bias_rad, prior.P)
         scale = self._noise_scale(inputs.stamp_ns, first)
@@ -613,9 +611,9 @@ class GraspEKF:
         ``predicted``)."""
         post, last = self._state, self._last_inputs
         assert post is not None and last is not None
-        dt = (inputs.stamp_ns - last.stamp_ns) * 1e-9
-        q_dot = (inputs.q_meas_rad - last.q_meas_rad) / dt
-        self._state = ekf.predict(post, q_dot, dt, self._drive, self.config)
+        self._state = ekf.predict_between(post, last.q_meas_rad, last.stamp_ns,
+                                          inputs.q_meas_rad, inputs.stamp_ns, self._drive,
+                                          self.config)
         return _Outcome(inputs.stamp_ns, self._used, self._forces, ["predicted"])
 
     def _pressed(self, cands: ContactCandidates) -> ContactCandidates:
@@ -636,6 +634,12 @@ class GraspEKF:
 
     # --- interim estimates ------------------------------------------------------------------
 
+    def _predicted_only(self, stamp_ns: int) -> bool:
+        """Whether a joint state at ``stamp_ns`` after the first is predicted only: within the
+        update period of the last fusion step (never in ``rigid``, which has no prediction)."""
+        return (self.mode is not Mode.RIGID and self._last_fused is not None
+                and stamp_ns - self._last_fused.stamp_ns < self.config.update_period_ns)
+
     def fusion_due(self, stamp_ns: int) -> bool:
         """Whether a joint state stamped ``stamp_ns`` would be a fusion step (contact queries and
         an update) rather than a predicted one; False for the first joint state, rejected
@@ -644,7 +648,7 @@ class GraspEKF:
             return False
         if self._last_stamp is not None and stamp_ns <= self._last_stamp:
             return False
-        return stamp_ns - self._last_fused.stamp_ns >= self.config.update_period_ns
+        return not self._predicted_only(stamp_ns)
 
     def extrapolator(self) -> Extrapolator:
         """Interim estimates from the current state, for the joint states that arrive while a

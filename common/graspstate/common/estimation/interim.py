@@ -81,9 +81,9 @@ class Extrapolator:
         inputs = self._inputs_of(js)
         if inputs is None:
             return None
-        dt = (inputs.stamp_ns - self._last.stamp_ns) * 1e-9
-        q_dot = (inputs.q_meas_rad - self._last.q_meas_rad) / dt
-        self._state = ekf.predict(self._state, q_dot, dt, self._drive, self.config)
+        self._state = ekf.predict_between(self._state, self._last.q_meas_rad,
+                                          self._last.stamp_ns, inputs.q_meas_rad,
+                                          inputs.stamp_ns, self._drive, self.config)
         self._last = inputs
         return estimate_message(self.mode, self.hand, inputs.stamp_ns, self._state, self._seq,
                                 self._health, self._used, self._forces,
