@@ -98,3 +98,16 @@ def test_snapshot_is_shared_until_the_next_add_and_never_changes() -> None:
     assert a.report(1_000_000) == before  # the old snapshot did not see the adds
     assert b.report(2_000_000).state != before.state
     assert b.report(2_000_000).features_gated == 2
+
+
+def test_feature_counts_leave_the_window_without_new_sets() -> None:
+    """A tag that goes out of view: the sets it gave leave the one-second window on time,
+    though no later set arrives to push them out."""
+    h = HealthMonitor(HealthConfig(window_s=1.0))
+    for k in range(10):  # 10 Hz, 4 corners each, until t = 0.9 s
+        h.add_features(k * 100_000_000, 4, 1)
+    assert (h.report(900_000_000).features_fused, h.report(900_000_000).features_gated) == (40, 10)
+    assert h.report(1_450_000_000).features_fused == 20  # the sets at 0.5-0.9 s
+    assert h.report(1_450_000_000).features_gated == 5
+    assert h.report(5_000_000_000).features_fused == 0
+    assert h.report(900_000_000).features_fused == 40  # reports do not prune

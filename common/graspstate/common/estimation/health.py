@@ -159,4 +159,11 @@ class HealthMonitor:
             state = Health.DEGRADED
         else:
             state = Health.OK
-        return HealthReport(state, ratio, bound, dof, self._features_fused, self._features_gated)
+        fused, gated = self._features_fused, self._features_gated
+        horizon = stamp_ns - round(cfg.window_s * 1e9)
+        if self._features and self._features[0][0] <= horizon:
+            # no feature set since: the window has moved on without an add_features to prune it
+            # (a tag out of view); counted without pruning, so shared snapshots stay valid
+            fused = sum(f for t, f, _ in self._features if t > horizon)
+            gated = sum(g for t, _, g in self._features if t > horizon)
+        return HealthReport(state, ratio, bound, dof, fused, gated)
