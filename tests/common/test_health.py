@@ -111,3 +111,43 @@ def test_feature_counts_leave_the_window_without_new_sets() -> None:
     assert h.report(1_450_000_000).features_gated == 5
     assert h.report(5_000_000_000).features_fused == 0
     assert h.report(900_000_000).features_fused == 40  # reports do not prune
+
+
+def _steady_then(h: HealthMonitor, nis_per_row: float, t_jump_s: float, jump: float,
+                 until_s: float) -> list[tuple[float, Health]]:
+    """25 Hz fusion steps of 30 rows: ``nis_per_row`` per row, ``jump`` times it after
+    ``t_jump_s``; the state after each step."""
+    out = []
+    for k in range(round(until_s * 25)):
+        t = k / 25
+        nis = nis_per_row * (jump if t >= t_jump_s else 1.0) * 30
+        h.add(round(t * 1e9), nis, 30, 0)
+        out.append((t, h.report(round(t * 1e9)).state))
+    return out
+
+
+def test_a_sudden_rise_of_the_innovations_is_a_change() -> None:
+    """Steady holding at NIS 1e-4 per row (far below the chi-square bound), then x1000 (a slip
+    against the fingers): degraded at once, though the window is still consistent; ok again a
+    window later."""
+    states = _steady_then(HealthMonitor(), 1e-4, 6.0, 1000.0, 9.0)
+    assert all(s is Health.OK for t, s in states if t < 6.0)
+    first = min(t for t, s in states if s is not Health.OK)
+    assert 6.0 <= first < 6.05
+    assert all(s is Health.DEGRADED for t, s in states if 6.0 <= t < 6.2)
+    assert states[-1][1] is Health.OK  # the baseline holds the new level by then
+
+
+def test_changes_below_the_floor_and_before_a_baseline_are_not() -> None:
+    # x1000 from a baseline of 1e-7 per row: 1e-4 stays below the floor (innovations a
+    # hundredth of their size are no evidence, whatever they were before)
+    states = _steady_then(HealthMonitor(), 1e-7, 6.0, 1000.0, 8.0)
+    assert all(s is Health.OK for _, s in states)
+    # a rise before contacts have been fused for a whole baseline (a grasp closing)
+    states = _steady_then(HealthMonitor(), 1e-4, 1.5, 1000.0, 2.2)
+    assert all(s is Health.OK for _, s in states)
+    # the same rise once the baseline exists
+    h = HealthMonitor()
+    states = _steady_then(h, 1e-4, 2.5, 1000.0, 2.6)
+    assert states[-1][1] is Health.DEGRADED
+    assert h.report(round(2.56e9)).change_ratio > 100

@@ -323,3 +323,29 @@ def test_a_slip_event_moves_the_held_object_20mm(tmp_path: Path) -> None:
     assert max(np.linalg.norm(p - before) for p in steady) < 1e-3  # held still before
     after = [np.linalg.norm(p - before) for t, p in track if t_slip + 0.5 <= t <= t_slip + 0.6]
     assert all(0.018 <= a <= 0.026 for a in after), after
+
+
+@pytest.mark.slow
+def test_a_slip_against_the_fingers_turns_the_health_degraded(tmp_path: Path) -> None:
+    """The ketchup of tuning variant 1 slipping about 28 mm at 12 s (a run the health's change
+    test was chosen on; docs/results.md, Health and slip): `degraded` within 0.5 s, never before
+    the slip, never `lost`."""
+    from graspstate.common.evaluation import Mode, evaluate_recording
+    from graspstate.services.sim.events import SlipEvent
+    from graspstate.services.sim.runner import run_to_recording
+
+    t_slip = 12.0
+    path = tmp_path / "slip.mcap"
+    run_to_recording("ketchup", path, SimConfig(duration_s=t_slip + 1.0, seed=101, variant=1,
+                                                camera=False, slip=SlipEvent(t_s=t_slip)))
+    msgs = _read(path)
+    t0 = msgs[m.SceneInit][0].stamp_ns
+    track = [((g.stamp_ns - t0) * 1e-9, g.X_PO.matrix()[:3, 3]) for g in msgs[m.GroundTruth]]
+    before = next(p for t, p in reversed(track) if t < t_slip)
+    assert np.linalg.norm(track[-1][1] - before) > 0.018  # it did slip
+    health: list[tuple[float, str]] = []
+    evaluate_recording(path, [Mode.JOINTS_TORQUE],
+                       sink=lambda _, est: health.append(((est.stamp_ns - t0) * 1e-9, est.health)))
+    assert all(h == "ok" for t, h in health if t < t_slip)
+    assert any(h == "degraded" for t, h in health if t_slip <= t < t_slip + 0.5)
+    assert all(h != "lost" for _, h in health)

@@ -16,6 +16,19 @@ just clear of every finger while the object is held (no link penetrates, nothing
 and an earlier rule "no contact for a second after the first touch = lost" fired on 11 of 14
 undisturbed tuning runs in ``joints`` mode. The flag ``no_contacts`` of each estimate says it.
 
+The chi-square test has little power in steady holding: the contact noise covers persistent
+model errors (shape, link lengths, compliance) that the step-to-step innovations do not show, so
+the window's NIS per degree of freedom sits at 1e-5 to 1e-2 instead of 1. A second test looks
+for a change instead: ``degraded`` also when the last ``change_window_s`` seconds' NIS per degree
+of freedom is more than ``change_factor`` times that of the ``baseline_s`` seconds before
+them and above ``change_floor`` (the flag then stays for ``window_s``; the test starts once
+contacts have been fused for both windows, so a closing grasp is not a change): a slip that
+moves the object against the fingers raises it by 10^3 to 10^4, to about 0.1. Both were chosen
+on the 14 undisturbed tuning runs: the largest ratio in joints+torque is 40; in joints four runs
+exceed 100 (up to 10^6), each with a recent NIS per dof of at most 3.3e-4 (a baseline near 0),
+30 times below the floor. A slip along a bottle's own axis, which the contacts do not see, raises the ratio by about 35 to
+4e-4 and goes unnoticed (docs/results.md, Health and slip).
+
 A controller can act on it: trust the pose (ok), slow down or re-grasp (degraded), stop and
 re-localise (lost). ``nis_ratio`` is the summed NIS over its degrees of freedom (1 when
 consistent) and ``nis_bound`` the ratio at which ``degraded`` starts.
@@ -43,8 +56,15 @@ class HealthConfig:
     window_s: float = 1.0
     p_degraded: float = 0.999  # chi-square quantile above which the window is inconsistent
     lost_factor: float = 10.0
+    change_factor: float = 100.0  # recent NIS per dof over the baseline's: a change (a slip)
+    change_window_s: float = 0.25
+    baseline_s: float = 2.0
+    change_floor: float = 0.01  # and the recent NIS per dof at least this (1 = consistent)
 
     def __post_init__(self) -> None:
+        for name in ("change_factor", "change_window_s", "baseline_s", "change_floor"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"HealthConfig.{name} is {getattr(self, name)}, expected > 0")
         if not self.window_s > 0.0:
             raise ValueError(f"HealthConfig.window_s is {self.window_s}, expected > 0")
         if not 0.5 < self.p_degraded < 1.0:
@@ -62,6 +82,7 @@ class HealthReport:
     dof: int  # rows fused in the window
     features_fused: int = 0  # visual features fused in the window
     features_gated: int = 0  # and left out by the gate (wrong matches, or a wrong estimate)
+    change_ratio: float = 0.0  # the change test's ratio at the last fusion step (0: no baseline)
 
 
 _EXACT_DOF = 64  # up to this many degrees of freedom the quantile is scipy's, cached
@@ -100,6 +121,7 @@ class HealthMonitor:
         self._features_fused = 0
         self._features_gated = 0
         self._snapshot: HealthMonitor | None = None  # the copy :meth:`snapshot` hands out
+        self._change = _ChangeTest(self.config)
 
     def add_features(self, stamp_ns: int, fused: int, gated: int) -> None:
         """One feature set: how many features were fused and how many gated. Counted in the
@@ -118,6 +140,7 @@ class HealthMonitor:
         """One fusion step: the summed NIS of the fused contacts, their rows, and how many
         penetrating contacts the gate left out."""
         self._snapshot = None
+        self._change.add(stamp_ns, nis_sum, dof)
         self._window.append((stamp_ns, nis_sum, dof, gated))
         self._nis += nis_sum
         self._dof += dof
@@ -137,6 +160,7 @@ class HealthMonitor:
         out._nis, out._dof, out._gated = self._nis, self._dof, self._gated
         out._features = deque(self._features)
         out._features_fused, out._features_gated = self._features_fused, self._features_gated
+        out._change = self._change.copy()
         return out
 
     def snapshot(self) -> HealthMonitor:
@@ -155,7 +179,8 @@ class HealthMonitor:
         bound = _bound(dof, cfg.p_degraded) if dof else 0.0
         if dof and ratio > cfg.lost_factor * bound:
             state = Health.LOST
-        elif (dof and ratio > bound) or self._gated > 0:
+        elif (dof and ratio > bound) or self._gated > 0 or self._change.fired_within(
+                stamp_ns, round(cfg.window_s * 1e9)):
             state = Health.DEGRADED
         else:
             state = Health.OK
@@ -166,4 +191,62 @@ class HealthMonitor:
             # (a tag out of view); counted without pruning, so shared snapshots stay valid
             fused = sum(f for t, f, _ in self._features if t > horizon)
             gated = sum(g for t, _, g in self._features if t > horizon)
-        return HealthReport(state, ratio, bound, dof, fused, gated)
+        return HealthReport(state, ratio, bound, dof, fused, gated, self._change.ratio)
+
+
+class _ChangeTest:
+    """The NIS per degree of freedom of the last ``change_window_s`` against the ``baseline_s``
+    before it (module docstring). Two windows of (stamp, nis, dof) with running sums."""
+
+    def __init__(self, config: HealthConfig) -> None:
+        self._recent_ns = round(config.change_window_s * 1e9)
+        self._baseline_ns = round(config.baseline_s * 1e9)
+        self._factor, self._floor = config.change_factor, config.change_floor
+        self._recent: deque[tuple[int, float, int]] = deque()
+        self._base: deque[tuple[int, float, int]] = deque()
+        self._sums = [0.0, 0, 0.0, 0]  # recent nis, dof; baseline nis, dof
+        self.ratio = 0.0
+        self.fired_ns: int | None = None
+        self._first_rows_ns: int | None = None
+
+    def copy(self) -> _ChangeTest:
+        out = object.__new__(_ChangeTest)
+        out._recent_ns, out._baseline_ns = self._recent_ns, self._baseline_ns
+        out._factor, out._floor = self._factor, self._floor
+        out._recent, out._base = deque(self._recent), deque(self._base)
+        out._sums = list(self._sums)
+        out.ratio, out.fired_ns, out._first_rows_ns = self.ratio, self.fired_ns, self._first_rows_ns
+        return out
+
+    def add(self, stamp_ns: int, nis_sum: float, dof: int) -> None:
+        s = self._sums
+        if dof and self._first_rows_ns is None:
+            self._first_rows_ns = stamp_ns
+        self._recent.append((stamp_ns, nis_sum, dof))
+        s[0] += nis_sum
+        s[1] += dof
+        while self._recent and self._recent[0][0] <= stamp_ns - self._recent_ns:
+            item = self._recent.popleft()
+            s[0] -= item[1]
+            s[1] -= item[2]
+            self._base.append(item)
+            s[2] += item[1]
+            s[3] += item[2]
+        while self._base and self._base[0][0] <= stamp_ns - self._recent_ns - self._baseline_ns:
+            _, n, d = self._base.popleft()
+            s[2] -= n
+            s[3] -= d
+        # the baseline starts once contacts have been fused for a whole baseline (before, it
+        # holds the approach and the first touches, and the closing grasp looks like a change)
+        full = (self._first_rows_ns is not None
+                and stamp_ns - self._first_rows_ns >= self._recent_ns + self._baseline_ns)
+        if not (full and s[1] and s[3]):
+            self.ratio = 0.0  # no full baseline yet, or no rows in either window
+            return
+        recent, base = max(s[0], 0.0) / s[1], max(s[2], 0.0) / s[3]
+        self.ratio = recent / max(base, 1e-300)
+        if self.ratio > self._factor and recent > self._floor:
+            self.fired_ns = stamp_ns
+
+    def fired_within(self, stamp_ns: int, hold_ns: int) -> bool:
+        return self.fired_ns is not None and stamp_ns - self.fired_ns < hold_ns

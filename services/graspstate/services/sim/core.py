@@ -153,6 +153,7 @@ class Simulation:
         camera = (CameraRenderer(sc.model, sc.spec.camera.width, sc.spec.camera.height)
                   if self.config.camera else None)
         cam_rate = self.config.driver.camera_rate_hz
+        friction = sc.model.geom_friction[:, 0].copy()  # a slip lowers it while it pushes
         try:
             X_PO0 = frames.inverse(sc.palm_pose(d)) @ sc.object_pose(d)
             yield self.key(drv.KEY_SCENE), dv.scene_init(
@@ -190,6 +191,8 @@ class Simulation:
                 if slip is not None:
                     p_PO = (frames.inverse(X_WP) @ sc.object_pose(d))[:3, 3]
                     d.xfrc_applied[sc.object_body, :3] = slip.force_W(t, X_WP[:3, :3], p_PO)
+                    scale = slip.event.friction_scale if slip.pushing else 1.0
+                    sc.model.geom_friction[:, 0] = friction * scale  # from the next step on
                 mujoco.mj_step2(sc.model, d)
                 tau_true = sc.joint_torques(d)
                 if truth_due:
@@ -199,6 +202,7 @@ class Simulation:
                     yield self.key(drv.KEY_JOINTS), dv.joint_state(stamp, q_true, tau_true)
                 yield from out
         finally:
+            sc.model.geom_friction[:, 0] = friction
             if camera is not None:
                 camera.close()
 

@@ -3,11 +3,20 @@
 :class:`SlipEvent`: at ``t_s`` the object is pushed along ``direction_P`` (in the palm frame P at
 that moment, unit) by a force of ``force_N`` applied at its centre of mass, until it has moved
 ``distance_m`` relative to the palm (or ``max_duration_s`` has passed): a held object slipping in
-the grasp, as when a heavier load or a bump overcomes friction. The push pauses whenever the
-object slides faster than ``max_speed_m_s`` relative to the palm, so it stops within a
-millimetre of ``distance_m`` instead of flying on. ``direction_P = None`` pushes it
-along gravity (the world's -z, expressed in P when the slip starts). The estimator is not told; its
-health signal should notice.
+the grasp, as when a heavier load or a bump overcomes friction. While it pushes, the sliding
+friction of every contact is scaled by ``friction_scale`` (a wet or oily surface); the push and
+the lowered friction pause whenever the object slides faster than ``max_speed_m_s`` relative to
+the palm (full friction brakes it). ``direction_P = None`` pushes it along gravity (the world's
+-z, expressed in P when the slip starts). The estimator is not told; its health signal should
+notice.
+
+Why the lowered friction: a firm grasp holds a 60 N push; the object moves a few millimetres
+against the contacts' and the fingers' compliance and springs back when the push stops (the
+ketchup and shampoo tuning runs: 0.5 and 5 mm, back to 0 and 2 mm). With it those runs slip
+21-28 mm and stay there. Not controlled: on other grasps the distance ranges from 19 to 190 mm
+(objects leave the hand when gravity carries them on, or squeezing fingers eject them); a spring
+along a path instead of the push, with or without the lowered friction, was tried and did no
+better (docs/results.md, Health and slip).
 """
 
 from __future__ import annotations
@@ -30,10 +39,12 @@ class SlipEvent:
     force_N: float = 60.0
     max_duration_s: float = 0.5
     max_speed_m_s: float = 0.1
+    friction_scale: float = 0.1  # sliding friction of every contact while pushed, x this
 
     def check(self) -> None:
         """Raise ValueError naming the first bad field."""
-        for name in ("t_s", "distance_m", "force_N", "max_duration_s", "max_speed_m_s"):
+        for name in ("t_s", "distance_m", "force_N", "max_duration_s", "max_speed_m_s",
+                     "friction_scale"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0.0):
                 raise ValueError(f"slip {name} is {v}, expected > 0")
@@ -59,9 +70,17 @@ class SlipDriver:
         self._last: tuple[float, float] | None = None  # (t, moved) of the previous step
         self.done = False
         self.end_s: float | None = None  # when the push stopped
+        self._pushing = False
+
+    @property
+    def pushing(self) -> bool:
+        """Whether the last :meth:`force_W` pushed (friction is lowered only then: when the
+        object slides too fast, full friction brakes it, as gravity would not)."""
+        return self._pushing
 
     def force_W(self, t_s: float, R_WP: F64, p_PO: F64) -> F64:
         """The force (3,) N in W to apply at ``t_s`` given the object's position ``p_PO`` (m)."""
+        self._pushing = False
         ev = self.event
         if self.done or t_s < ev.t_s:
             return np.zeros(3)
@@ -78,4 +97,5 @@ class SlipDriver:
         speed = 0.0 if last is None or t_s <= last[0] else (moved - last[1]) / (t_s - last[0])
         if speed > ev.max_speed_m_s:
             return np.zeros(3)
+        self._pushing = True
         return ev.force_N * (R_WP @ self._dir_P)
