@@ -26,8 +26,8 @@ contacts have been fused for both windows, so a closing grasp is not a change): 
 moves the object against the fingers raises it by 10^3 to 10^4, to about 0.1. Both were chosen
 on the 14 undisturbed tuning runs: the largest ratio in joints+torque is 40; in joints four runs
 exceed 100 (up to 10^6), each with a recent NIS per dof of at most 3.3e-4 (a baseline near 0),
-30 times below the floor. A slip along a bottle's own axis, which the contacts do not see, raises the ratio by about 35 to
-4e-4 and goes unnoticed (docs/results.md, Health and slip).
+30 times below the floor. A slip along a bottle's own axis, which the contacts do not see,
+raises the ratio by about 35 to 4e-4 and goes unnoticed (docs/results.md, Health and slip).
 
 A controller can act on it: trust the pose (ok), slow down or re-grasp (degraded), stop and
 re-localise (lost). ``nis_ratio`` is the summed NIS over its degrees of freedom (1 when
