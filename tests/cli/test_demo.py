@@ -59,6 +59,8 @@ def test_demo_camera_mode_agrees_with_eval_within_a_mm(tmp_path: Path) -> None:
     assert worst["joints+torque+apriltag"]["rot_deg"] <= 0.5
     tag = {r["mode"]: r for r in report["recordings"][0]["results"]}["joints+torque+apriltag"]
     assert tag["terminal_pos_err_mm"] < 10.0  # the tags were fused: far better than rigid
+    assert tag["feature_sets"] > 100  # counted by fusion, published in its estimates
+    assert worst["joints+torque+apriltag"]["feature_sets"] <= 1  # a set after the last stamp
 
 
 def test_demo_bad_recording_exits_2(tmp_path: Path) -> None:

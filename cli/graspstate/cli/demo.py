@@ -185,7 +185,8 @@ def _compare(pipeline: list[RecordingResult], in_process: list[RecordingResult],
             o = theirs[r.mode]
             d = {"pos_mm": abs(r.terminal_pos_err_mm - o.terminal_pos_err_mm),
                  "rot_deg": abs(r.terminal_rot_err_deg - o.terminal_rot_err_deg),
-                 "rms_pos_mm": abs(r.rms_pos_err_mm - o.rms_pos_err_mm)}
+                 "rms_pos_mm": abs(r.rms_pos_err_mm - o.rms_pos_err_mm),
+                 "feature_sets": float(abs(r.feature_sets - o.feature_sets))}
             rows.append({"recording": a.recording, "mode": r.mode, **d})
             w = worst.setdefault(r.mode, dict.fromkeys(d, 0.0))
             for k, v in d.items():

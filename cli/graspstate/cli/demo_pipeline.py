@@ -57,6 +57,7 @@ class _ScoredEstimate(msgspec.Struct, tag="GraspEstimate"):
     X_PO: messages.Pose
     pose_covariance: list[float]
     flags: list[str] = []
+    feature_sets_fused: int = 0
 
 
 _score_view = msgspec.msgpack.Decoder(_ScoredEstimate)
@@ -198,7 +199,10 @@ def play_recording(session: zenoh.Session, namespace: str, path: Path, nodes: li
             track.append(stamp, est.X_PO.matrix(),
                          np.asarray(est.pose_covariance, dtype=float).reshape(6, 6))
         res = score(mode, track, truth, len(stamped), wall, start_ns=first)
-        results.append(replace(res, feature_sets=-1))  # fusion's count is not published
+        # the count the last estimate carries (a set fused after the last joint state is not in
+        # it; eval counts it)
+        results.append(replace(res, feature_sets=max(
+            (e.feature_sets_fused for e in stamped.values()), default=0)))
     log.info("%s: %d estimates (%d corrected) in %.1f s", path.name, collected.count,
              collected.corrected, wall)
     duration = 0.0 if first is None or last is None else (last - first) * 1e-9

@@ -189,8 +189,8 @@ def format_table(res: RecordingResult) -> str:
         lines.append(f"{label:<24}" + "".join(
             f"{fmt.format(getattr(r, attr)):>{width}}" for r in res.results))
     if any(Mode.parse(r.mode).uses_vision for r in res.results):
-        lines.append(f"{'feature sets fused':<24}" + "".join(  # < 0: not counted (pipeline)
-            f"{r.feature_sets if r.feature_sets >= 0 else '-':>{width}}" for r in res.results))
+        lines.append(f"{'feature sets fused':<24}" + "".join(
+            f"{r.feature_sets:>{width}}" for r in res.results))
     speed = [res.duration_s / r.wall_s if r.wall_s > 0 else float("inf") for r in res.results]
     lines.append(f"{'x real time':<24}" + "".join(f"{s:>{width}.0f}" for s in speed))
     return "\n".join(lines)

@@ -296,11 +296,14 @@ class GraspEstimate(Message, tag="GraspEstimate"):
     # Visual features fused and left out by the gate over the same second (camera modes).
     features_fused: int = 0
     features_gated: int = 0
+    # Feature sets fused since the run's SceneInit (camera modes; 0: vision has not contributed).
+    feature_sets_fused: int = 0
 
     def check(self) -> None:
         _choice("health", self.health, HEALTH_STATES)
         _int("features_fused", self.features_fused, 0)
         _int("features_gated", self.features_gated, 0)
+        _int("feature_sets_fused", self.feature_sets_fused, 0)
         _finite("nis_ratio", [self.nis_ratio])
         _finite("nis_bound", [self.nis_bound])
         _length("pose_covariance", self.pose_covariance, 36)

@@ -83,6 +83,7 @@ class HealthReport:
     features_fused: int = 0  # visual features fused in the window
     features_gated: int = 0  # and left out by the gate (wrong matches, or a wrong estimate)
     change_ratio: float = 0.0  # the change test's ratio at the last fusion step (0: no baseline)
+    feature_sets_total: int = 0  # feature sets fused since the run began
 
 
 _EXACT_DOF = 64  # up to this many degrees of freedom the quantile is scipy's, cached
@@ -120,6 +121,7 @@ class HealthMonitor:
         self._features: deque[tuple[int, int, int]] = deque()  # stamp, fused, gated
         self._features_fused = 0
         self._features_gated = 0
+        self._sets_total = 0
         self._snapshot: HealthMonitor | None = None  # the copy :meth:`snapshot` hands out
         self._change = _ChangeTest(self.config)
 
@@ -128,6 +130,7 @@ class HealthMonitor:
         report, not in the state: a gated wrong match is the gate doing its work."""
         self._snapshot = None
         self._features.append((stamp_ns, fused, gated))
+        self._sets_total += fused > 0
         self._features_fused += fused
         self._features_gated += gated
         horizon = stamp_ns - round(self.config.window_s * 1e9)
@@ -161,6 +164,7 @@ class HealthMonitor:
         out._features = deque(self._features)
         out._features_fused, out._features_gated = self._features_fused, self._features_gated
         out._change = self._change.copy()
+        out._sets_total = self._sets_total
         return out
 
     def snapshot(self) -> HealthMonitor:
@@ -191,7 +195,8 @@ class HealthMonitor:
             # (a tag out of view); counted without pruning, so shared snapshots stay valid
             fused = sum(f for t, f, _ in self._features if t > horizon)
             gated = sum(g for t, _, g in self._features if t > horizon)
-        return HealthReport(state, ratio, bound, dof, fused, gated, self._change.ratio)
+        return HealthReport(state, ratio, bound, dof, fused, gated, self._change.ratio,
+                            self._sets_total)
 
 
 class _ChangeTest:

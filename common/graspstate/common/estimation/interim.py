@@ -52,7 +52,8 @@ def estimate_message(mode: str, hand: HandModel, stamp_ns: int, state: ekf.EkfSt
         pose_covariance=state.P[:6, :6].ravel().tolist(), bias_rad=state.bias_rad.tolist(),
         bias_std_rad=state.bias_std_rad.tolist(), contacts=contacts, flags=flags,
         health=report.state.value, nis_ratio=report.nis_ratio, nis_bound=report.nis_bound,
-        features_fused=report.features_fused, features_gated=report.features_gated)
+        features_fused=report.features_fused, features_gated=report.features_gated,
+        feature_sets_fused=report.feature_sets_total)
 
 
 class Extrapolator:
