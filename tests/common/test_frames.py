@@ -103,3 +103,25 @@ def test_pose_error() -> None:
     dp, dth = fr.pose_error(X, Y)
     assert dp == pytest.approx(0.005)
     assert np.degrees(dth) == pytest.approx(2.0)
+
+
+def test_vectorised_pose_errors_and_deltas_equal_the_single_ones() -> None:
+    rng = np.random.default_rng(7)
+    Xs, Ys = [], []
+    angles = [0.0, 1e-8, 1e-3, 0.5, 2.0, np.pi - 1e-5, np.pi]  # the small and near-pi branches
+    for k in range(40):
+        X = fr.retract(np.eye(4), rng.normal(size=6))
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        th = angles[k] if k < len(angles) else rng.uniform(0, np.pi)
+        Y = fr.retract(X, np.concatenate([rng.normal(scale=0.01, size=3), th * axis]))
+        Xs.append(X)
+        Ys.append(Y)
+    X, Y = np.array(Xs), np.array(Ys)
+    dp, dth = fr.pose_errors(X, Y)
+    single = np.array([fr.pose_error(a, b) for a, b in zip(X, Y, strict=True)])
+    np.testing.assert_allclose(dp, single[:, 0], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(dth, single[:, 1], rtol=0, atol=1e-12)
+    d = fr.local_deltas(X, Y)
+    d1 = np.array([fr.local_delta(a, b) for a, b in zip(X, Y, strict=True)])
+    np.testing.assert_allclose(d, d1, rtol=0, atol=1e-9)

@@ -211,8 +211,8 @@ def score(mode: str, estimates: Track, truth: Track, steps: int, wall_s: float,
         return ModeResult(mode, nan, nan, nan, nan, steps, wall_s)
     X_est = estimates.poses[nearest_indices(t_e, t_g[keep])]
     X_true = truth.poses[keep]
-    errs = np.array([fr.pose_error(Xt, Xe) for Xt, Xe in zip(X_true, X_est, strict=True)])
-    pos_mm, rot_deg = errs[:, 0] * 1e3, np.degrees(errs[:, 1])
+    pos_m, rot_rad = fr.pose_errors(X_true, X_est)
+    pos_mm, rot_deg = pos_m * 1e3, np.degrees(rot_rad)
     tilt, axial, radial = axis_errors(X_true, X_est)
     tilt_deg = np.degrees(tilt)
     mean_nees = coverage = nan
@@ -240,7 +240,7 @@ def pose_nees(X_true: F64, X_est: F64, P: F64) -> F64:
     """NEES ``delta^T P^-1 delta`` (k,) of pose pairs (k, 4, 4) with covariances (k, 6, 6),
     ``delta`` the EKF's error (``X_true = retract(X_est, delta)``, :mod:`graspstate.common.frames`).
     """
-    delta = np.array([fr.local_delta(Xe, Xt) for Xt, Xe in zip(X_true, X_est, strict=True)])
+    delta = fr.local_deltas(X_est, X_true)
     return np.einsum("ki,ki->k", delta, np.linalg.solve(P, delta[:, :, None])[:, :, 0])
 
 

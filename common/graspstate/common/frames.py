@@ -91,6 +91,42 @@ def so3_log(R: ArrayLike) -> F64:
     return np.array([f * v[0], f * v[1], f * v[2]])
 
 
+def so3_log_many(R: ArrayLike) -> F64:
+    """:func:`so3_log` of a stack of rotations (k, 3, 3) -> (k, 3), vectorised; the few within
+    1e-4 rad of pi go through :func:`so3_log` one by one."""
+    R = np.asarray(R, dtype=float).reshape(-1, 3, 3)
+    c = np.clip((np.trace(R, axis1=1, axis2=2) - 1.0) * 0.5, -1.0, 1.0)
+    th = np.arccos(c)
+    v = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], 1)
+    small = th < 1e-6
+    f = np.where(small, 0.5, th / (2.0 * np.sin(np.where(small, 1.0, th))))
+    out = f[:, None] * v
+    for i in np.flatnonzero(np.pi - th < 1e-4):
+        out[i] = so3_log(R[i])
+    return out
+
+
+def pose_errors(X_true: ArrayLike, X_est: ArrayLike) -> tuple[F64, F64]:
+    """:func:`pose_error` of pose pairs (k, 4, 4), vectorised: position errors (k,) m and
+    rotation error angles (k,) rad."""
+    X_true = np.asarray(X_true, dtype=float)
+    X_est = np.asarray(X_est, dtype=float)
+    dp = np.linalg.norm(X_true[:, :3, 3] - X_est[:, :3, 3], axis=1)
+    # trace(R_t^T R_e) is the sum of the elementwise product
+    tr = np.einsum("kij,kij->k", X_true[:, :3, :3], X_est[:, :3, :3])
+    return dp, np.arccos(np.clip((tr - 1.0) * 0.5, -1.0, 1.0))
+
+
+def local_deltas(X_ref: ArrayLike, X: ArrayLike) -> F64:
+    """:func:`local_delta` of pose pairs (k, 4, 4) -> (k, 6), vectorised."""
+    X_ref = np.asarray(X_ref, dtype=float)
+    X = np.asarray(X, dtype=float)
+    out = np.empty((len(X), 6))
+    out[:, :3] = X[:, :3, 3] - X_ref[:, :3, 3]
+    out[:, 3:] = so3_log_many(X[:, :3, :3] @ np.swapaxes(X_ref[:, :3, :3], 1, 2))
+    return out
+
+
 def pose(R: ArrayLike, p: ArrayLike) -> F64:
     """4x4 homogeneous matrix from a rotation ``R`` (3x3) and a translation ``p`` (3, m)."""
     X = np.eye(4)
@@ -194,13 +230,28 @@ def pose_error(X_true: ArrayLike, X_est: ArrayLike) -> tuple[float, float]:
 
 def retract(X: ArrayLike, delta: ArrayLike) -> F64:
     """Apply the EKF's pose error ``delta = (dp, dtheta)`` (6,) to ``X``: see the module text."""
-    X = np.asarray(X, dtype=float)
-    delta = np.asarray(delta, dtype=float)
-    out = np.empty((4, 4))
-    out[:3, :3] = so3_exp(delta[3:]) @ X[:3, :3]
-    out[:3, 3] = X[:3, 3] + delta[:3]
-    out[3] = (0.0, 0.0, 0.0, 1.0)
-    return out
+    # Scalar math, as in so3_exp: this runs at every predicted joint state (half the time of
+    # the numpy version, the same values to 1e-16).
+    (r00, r01, r02, px), (r10, r11, r12, py), (r20, r21, r22, pz) = (
+        np.asarray(X, dtype=float)[:3].tolist())
+    dx, dy, dz, x, y, z = np.asarray(delta, dtype=float).tolist()
+    th2 = x * x + y * y + z * z
+    if th2 < 1e-16:
+        a, b = 1.0, 0.5
+    else:
+        th = math.sqrt(th2)
+        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
+    e00, e01, e02 = 1.0 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y
+    e10, e11, e12 = b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x
+    e20, e21, e22 = b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y)
+    return np.array([
+        [e00 * r00 + e01 * r10 + e02 * r20, e00 * r01 + e01 * r11 + e02 * r21,
+         e00 * r02 + e01 * r12 + e02 * r22, px + dx],
+        [e10 * r00 + e11 * r10 + e12 * r20, e10 * r01 + e11 * r11 + e12 * r21,
+         e10 * r02 + e11 * r12 + e12 * r22, py + dy],
+        [e20 * r00 + e21 * r10 + e22 * r20, e20 * r01 + e21 * r11 + e22 * r21,
+         e20 * r02 + e21 * r12 + e22 * r22, pz + dz],
+        [0.0, 0.0, 0.0, 1.0]])
 
 
 def local_delta(X_ref: ArrayLike, X: ArrayLike) -> F64:

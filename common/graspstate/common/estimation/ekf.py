@@ -42,6 +42,7 @@ back to without copies.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 from typing import NamedTuple, Protocol
 
@@ -226,6 +227,7 @@ class TwistMap:
     residual: F64
     velocity: F64
     p_ref_m: F64
+    stacked: F64  # (6 + 6n, m): twist, velocity, residual, for one product per joint state
 
     @classmethod
     def of(cls, cands: ContactsLike, p_ref_m: F64, damping: float) -> TwistMap:
@@ -235,20 +237,24 @@ class TwistMap:
         AtA = A.T @ A
         _add_diag(AtA, damping)
         twist = _spd_solve(AtA, A.T @ Jr)  # (6, m)
-        return cls(twist, A @ twist - Jr, Jr, np.array(p_ref_m, dtype=float))
+        residual = A @ twist - Jr
+        return cls(twist, residual, Jr, np.array(p_ref_m, dtype=float),
+                   np.ascontiguousarray(np.vstack([twist, Jr, residual])))
 
     def fit(self, p_PO: F64, q_dot_rad_s: F64) -> TwistFit:
         """The twist (``v`` of ``p_PO``) and relative residual for joint velocities ``q_dot``."""
-        xi = self.twist @ q_dot_rad_s
-        w = xi[3:]
-        d0, d1, d2 = np.asarray(p_PO) - self.p_ref_m  # scalars: np.cross costs ~10x more
-        xi[0] += w[1] * d2 - w[2] * d1
-        xi[1] += w[2] * d0 - w[0] * d2
-        xi[2] += w[0] * d1 - w[1] * d0
-        u = self.velocity @ q_dot_rad_s
-        norm_u = float(np.sqrt(u @ u))
-        res = self.residual @ q_dot_rad_s
-        return TwistFit(xi, float(np.sqrt(res @ res)) / norm_u if norm_u > 0.0 else 0.0)
+        y = self.stacked @ q_dot_rad_s
+        k = 6 + self.velocity.shape[0]
+        u, res = y[6:k], y[k:]
+        uu = float(u @ u)
+        # scalars: np.cross and numpy scalar arithmetic cost several times more on 3-vectors
+        vx, vy, vz, wx, wy, wz = y[:6].tolist()
+        p0, p1, p2 = np.asarray(p_PO, dtype=float).tolist()
+        r0, r1, r2 = self.p_ref_m.tolist()
+        d0, d1, d2 = p0 - r0, p1 - r1, p2 - r2
+        xi = np.array([vx + wy * d2 - wz * d1, vy + wz * d0 - wx * d2, vz + wx * d1 - wy * d0,
+                       wx, wy, wz])
+        return TwistFit(xi, math.sqrt(float(res @ res) / uu) if uu > 0.0 else 0.0)
 
 
 def predict(state: EkfState, q_dot_rad_s: ArrayLike, dt_s: float,
