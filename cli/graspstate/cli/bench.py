@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from graspstate.common import realtime
 from graspstate.common.estimation import ekf
 from graspstate.common.estimation.config import EkfConfig
 from graspstate.common.estimation.contacts import broad_phase, contacts_from_gjk
@@ -80,6 +81,7 @@ def time_fusion_steps(hand: HandModel, obj: ObjectModel, fx: GraspFixture, steps
     f = GraspEKF(hand, obj, _scene(hand, obj, fx.X_PO), Mode.JOINTS_TORQUE, cfg,
                  contact_messages=False)
     f.step(stream[0])
+    realtime.freeze_heap()  # as the services do once loaded (graspstate.common.realtime)
     total, contacts, kin, torque, linalg, n_used = [], [], [], [], [], []
     ws = hand.new_workspace()
     clock = time.perf_counter

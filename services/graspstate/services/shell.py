@@ -44,7 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 import zenoh
 
-from graspstate.common import messages, transport
+from graspstate.common import messages, realtime, transport
 from graspstate.common.log import get_logger
 
 log = get_logger("shell")
@@ -331,6 +331,7 @@ class _Serving:
     def __enter__(self) -> None:
         s = self.shell
         s.state = "running"
+        realtime.freeze_heap()  # models and sessions are loaded: keep the collector off them
         self._token = transport.declare_health(s.session, s.namespace, s.node)
         s._publish_status()
         with s._progress_lock:

@@ -34,7 +34,7 @@ from typing import Any
 
 import msgspec
 
-from graspstate.common import messages
+from graspstate.common import messages, realtime
 from graspstate.common.estimation.config import EkfConfig
 from graspstate.common.estimation.contact_source import ContactSourceError
 from graspstate.common.estimation.estimator import Mode
@@ -246,7 +246,10 @@ class _Loop:
     def _handle(self, item: Input, msg: messages.Message) -> Handled:
         try:
             with self.lock:
-                return _dispatch(self.core, item, msg)
+                handled = _dispatch(self.core, item, msg)
+            if isinstance(msg, messages.SceneInit) and handled.rejected is None:
+                realtime.freeze_heap()  # the new run's models are loaded (common.realtime)
+            return handled
         except ContactSourceError as exc:
             self.warn.warn("contacts_unavailable", f"step at {msg.stamp_ns} ns not fused: {exc}")
             return Handled(rejected="contacts_unavailable")
