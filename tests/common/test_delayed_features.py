@@ -118,7 +118,8 @@ V_Y = 0.02  # m/s: both fingers carry the box along +y
 LATENCY_MS = 300.0
 
 
-def _carried_box(tmp_path: Path, latency_ms: float, as_current: bool) -> float:
+def _carried_box(tmp_path: Path, latency_ms: float, as_current: bool,
+                 config: EkfConfig | None = None) -> float:
     """|y error| (m) at the end of 1.5 s of the parallel gripper carrying a box along +y at
     V_Y, with exact box-corner features at 10 Hz handed over ``latency_ms`` late."""
     from graspstate.common.grasp_synthesis import scene_init
@@ -133,7 +134,7 @@ def _carried_box(tmp_path: Path, latency_ms: float, as_current: bool) -> float:
     names = ["left_slide", "right_slide"]
     scene = scene_init(urdf, box_dir, names, np.eye(4), sigma_bias_rad=1e-4)
     f = GraspEKF(HandModel.from_urdf(urdf), ObjectModel.load(box_dir), scene,
-                 Mode.JOINTS_TORQUE_APRILTAG, contact_messages=False)
+                 Mode.JOINTS_TORQUE_APRILTAG, config, contact_messages=False)
     K = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
     cam = PinholeCamera("c", K, look_at(np.array([0.25, -0.1, 0.15]), np.zeros(3)), 640, 480)
     h = BOX_HALF_M
@@ -159,12 +160,18 @@ def _carried_box(tmp_path: Path, latency_ms: float, as_current: bool) -> float:
 
 
 def test_moving_object_late_features_by_rollback_and_as_if_current(tmp_path: Path) -> None:
-    on_time = _carried_box(tmp_path / "a", 0.0, False)
-    rollback = _carried_box(tmp_path / "b", LATENCY_MS, False)
-    as_current = _carried_box(tmp_path / "c", LATENCY_MS, True)
+    # with the camera's calibration taken as exact: the stale pixels can only move the box
+    exact = EkfConfig(sigma_camera_pos_m=0.0, sigma_camera_rot_rad=0.0, sigma_pixel_px=4.0)
+    on_time = _carried_box(tmp_path / "a", 0.0, False, exact)
+    rollback = _carried_box(tmp_path / "b", LATENCY_MS, False, exact)
+    as_current = _carried_box(tmp_path / "c", LATENCY_MS, True, exact)
     assert abs(rollback - on_time) < 1e-6
     # stale pixels fused now pull the box back towards where it was 300 ms (6 mm) ago
     assert as_current > rollback + 0.5e-3, (on_time, rollback, as_current)
+    # with the calibration estimated (the default) the rollback still equals on time; fused as
+    # current, the lag goes partly into the camera's correction instead (docs: Delayed features)
+    on_time = _carried_box(tmp_path / "d", 0.0, False)
+    assert abs(_carried_box(tmp_path / "e", LATENCY_MS, False) - on_time) < 1e-6
 
 
 def test_estimates_count_fused_and_gated_features(recording: dict) -> None:

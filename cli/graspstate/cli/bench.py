@@ -101,8 +101,7 @@ def time_fusion_steps(hand: HandModel, obj: ObjectModel, fx: GraspFixture, steps
         dt = (js.stamp_ns - prev.stamp_ns) * 1e-9
         q_dot = (np.asarray(js.q_rad) - np.asarray(prev.q_rad)) / dt
         prior = ekf.predict(state, q_dot, dt, used, cfg)
-        ekf.update(prior, used, cfg, at=ekf.EkfState(prior.stamp_ns, state.X_PO, state.bias_rad,
-                                                     prior.P))
+        ekf.update(prior, used, cfg, at=state.with_covariance_of(prior))
         t4 = clock()
         f.step(js)
         t5 = clock()

@@ -206,8 +206,19 @@ class EkfConfig:
     # every image. Chosen on the tuning set (14 valid runs, joints+torque+apriltag, each run's
     # own start): 2 / 4 / 6 / 10 px gave median terminal errors 4.0 / 3.5 / 3.5 / 3.6 mm and
     # 2.0 / 2.2 / 2.4 / 2.9 deg, mean NEES 2.7 / 2.5 / 2.4 / 2.9.
-    sigma_pixel_px: float = 4.0
+    # With the calibration's error estimated (below), the pixel noise no longer has to cover it
+    # (2026-12-22, tuning set, joints+torque+apriltag: calibration states 4 mm / 0.01 rad with
+    # 1 / 1.5 / 2.5 / 4 px gave median terminal errors 4.9 / 5.0 / 5.1 / 5.0 mm and
+    # 0.71 / 0.74 / 0.80 / 0.99 deg, p90 10.3 / 9.3 / 8.8 / 8.6 mm; without the states, 4 px:
+    # 5.8 mm, 1.67 deg).
+    sigma_pixel_px: float = 1.5
     pixel_gate_nis: float = 13.8  # chi-square(2) at 0.999: a feature's 2x2 innovation gate
+    # Camera extrinsics as states (graspstate.common.estimation.camera_states): the prior std
+    # per axis of each camera's calibration error (a hand-eye calibration's accuracy); both 0:
+    # the calibration is taken as exact. Chosen on the tuning set (12 tagged runs): 2 mm /
+    # 0.005 rad and 4 mm / 0.01 rad at 1.5 px gave 5.3 and 5.0 mm, 0.69 and 0.74 deg.
+    sigma_camera_pos_m: float = 0.004
+    sigma_camera_rot_rad: float = 0.01
     min_features_per_image: int = 4  # fewer after the gate: the image is skipped
     # Features older than the history (history_s) are dropped; newer than the newest joint
     # state by more than this are rejected as stamped in the future (s).
@@ -373,6 +384,10 @@ PARAMETERS: Mapping[str, ParameterSpec] = {
         "prediction", "no motion predicted above this unexplained contact-velocity fraction"),
     "sigma_pixel_px": _pos("vision", "std of a feature's pixel, calibration error included (px)"),
     "pixel_gate_nis": _pos("vision", "Mahalanobis gate per feature (NIS, 2 dof)"),
+    "sigma_camera_pos_m": _nonneg("vision", "prior std of each camera's calibrated position "
+                                  "per axis, estimated online (m); 0: taken as exact"),
+    "sigma_camera_rot_rad": _nonneg("vision", "prior std of each camera's calibrated rotation "
+                                    "per axis, estimated online (rad); 0: taken as exact"),
     "min_features_per_image": ParameterSpec(
         "vision", "fewest features left after the gate for an image to be fused", "int", low=1),
     "future_tolerance_s": _nonneg(

@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple, Protocol
 
 import numpy as np
@@ -107,43 +107,76 @@ def _frozen(a: ArrayLike, shape: tuple[int, ...], name: str) -> F64:
     return out
 
 
+_NO_CAMERAS = np.zeros(0)
+_NO_CAMERAS.setflags(write=False)
+
+
 @dataclass(frozen=True, slots=True)
 class EkfState:
-    """One snapshot of the filter: sensor time, object pose in P, joint biases and covariance.
+    """One snapshot of the filter: sensor time, object pose in P, joint biases, camera
+    extrinsic corrections and covariance.
 
-    ``X_PO`` (4, 4); ``bias_rad`` (m,) with ``q = q_meas - bias``; ``P`` (6+m, 6+m) the covariance
-    of ``delta = (dp [m], dtheta [rad], db [rad])``. Arrays are private read-only copies.
+    ``X_PO`` (4, 4); ``bias_rad`` (m,) with ``q = q_meas - bias``; ``camera_ids`` (k,) the cameras
+    whose extrinsics are estimated and ``camera_err`` (6k,) their corrections ``(p, theta)`` (m,
+    rad; :mod:`graspstate.common.estimation.camera_states`), none by default; ``P`` (6+m+6k,
+    6+m+6k) the covariance of ``delta = (dp [m], dtheta [rad], db [rad], dc [m, rad])``. Arrays
+    are private read-only copies.
     """
 
     stamp_ns: int
     X_PO: F64
     bias_rad: F64
     P: F64
+    camera_ids: tuple[str, ...] = ()
+    camera_err: F64 = field(default_factory=lambda: _NO_CAMERAS)
 
     def __post_init__(self) -> None:
         bias = np.asarray(self.bias_rad, dtype=float).ravel()
         m = bias.shape[0]
+        n = 6 + m + 6 * len(self.camera_ids)
         object.__setattr__(self, "X_PO", _frozen(self.X_PO, (4, 4), "X_PO"))
         object.__setattr__(self, "bias_rad", _frozen(bias, (m,), "bias_rad"))
-        object.__setattr__(self, "P", _frozen(self.P, (6 + m, 6 + m), "P"))
+        object.__setattr__(self, "P", _frozen(self.P, (n, n), "P"))
+        object.__setattr__(self, "camera_ids", tuple(self.camera_ids))
+        object.__setattr__(self, "camera_err", _frozen(
+            np.asarray(self.camera_err, dtype=float).ravel(), (6 * len(self.camera_ids),),
+            "camera_err"))
 
     @classmethod
-    def _trusted(cls, stamp_ns: int, X_PO: F64, bias_rad: F64, P: F64) -> EkfState:
+    def _trusted(cls, stamp_ns: int, X_PO: F64, bias_rad: F64, P: F64,
+                 camera_ids: tuple[str, ...] = (), camera_err: F64 = _NO_CAMERAS) -> EkfState:
         """Without checks or copies, for arrays this module made and owns (the predict hot
         path): they are made read-only here, so the caller must not keep writing to them."""
         out = object.__new__(cls)
-        for a in (X_PO, bias_rad, P):
+        for a in (X_PO, bias_rad, P, camera_err):
             a.setflags(write=False)
         object.__setattr__(out, "stamp_ns", stamp_ns)
         object.__setattr__(out, "X_PO", X_PO)
         object.__setattr__(out, "bias_rad", bias_rad)
         object.__setattr__(out, "P", P)
+        object.__setattr__(out, "camera_ids", camera_ids)
+        object.__setattr__(out, "camera_err", camera_err)
         return out
 
     @property
     def m(self) -> int:
         """Number of joints."""
         return self.bias_rad.shape[0]
+
+    def camera_block(self, camera_id: str) -> int | None:
+        """Index in ``delta`` of the first of the 6 states of ``camera_id`` (None: not
+        estimated)."""
+        if camera_id not in self.camera_ids:
+            return None
+        return 6 + self.m + 6 * self.camera_ids.index(camera_id)
+
+    def with_covariance_of(self, other: EkfState) -> EkfState:
+        """This state's mean with ``other``'s stamp and covariance (an IEKF linearisation point:
+        the iterate's mean, the prior's covariance). Same layout required."""
+        if other.camera_ids != self.camera_ids:
+            raise ValueError(f"EkfState: cameras {self.camera_ids} and {other.camera_ids} differ")
+        return EkfState._trusted(other.stamp_ns, self.X_PO, self.bias_rad, other.P,
+                                 self.camera_ids, self.camera_err)
 
     @property
     def pose_covariance(self) -> F64:
@@ -153,7 +186,7 @@ class EkfState:
     @property
     def bias_std_rad(self) -> F64:
         """(m,) standard deviations of the joint biases (rad)."""
-        return np.sqrt(np.diag(self.P)[6:])
+        return np.sqrt(np.diag(self.P)[6:6 + self.m])
 
 
 def initial_state(stamp_ns: int, X_PO: ArrayLike, m: int, sigma_pos_m: float,
@@ -285,8 +318,11 @@ def predict(state: EkfState, q_dot_rad_s: ArrayLike, dt_s: float,
         X = fr.retract(X, delta)
         var[:6] += (config.motion_noise_frac * delta) ** 2
     P = state.P.copy()
+    if state.camera_ids:  # the camera corrections are constants: no process noise
+        var = np.concatenate([var, np.zeros(6 * len(state.camera_ids))])
     _add_diag(P, var)
-    return EkfState._trusted(state.stamp_ns + round(dt_s * 1e9), X, state.bias_rad, P)
+    return EkfState._trusted(state.stamp_ns + round(dt_s * 1e9), X, state.bias_rad, P,
+                             state.camera_ids, state.camera_err)
 
 
 def predict_between(state: EkfState, q_from_rad: F64, stamp_from_ns: int, q_to_rad: F64,
@@ -376,15 +412,35 @@ def _floor_eigenvalues(P: F64, floor: float) -> F64:
 
 
 def state_delta(a: EkfState, b: EkfState) -> F64:
-    """``b ⊖ a``: the error state taking ``a`` to ``b`` (6+m,)."""
-    return np.concatenate([fr.local_delta(a.X_PO, b.X_PO), b.bias_rad - a.bias_rad])
+    """``b ⊖ a``: the error state taking ``a`` to ``b`` (6+m+6k,; the same cameras in both)."""
+    if a.camera_ids != b.camera_ids:
+        raise ValueError(f"state_delta: cameras {a.camera_ids} and {b.camera_ids} differ")
+    return np.concatenate([fr.local_delta(a.X_PO, b.X_PO), b.bias_rad - a.bias_rad,
+                           b.camera_err - a.camera_err])
 
 
 def apply_delta(state: EkfState, delta: ArrayLike, P: ArrayLike) -> EkfState:
     """``state ⊕ delta`` with covariance ``P`` (same stamp)."""
     d = np.asarray(delta, dtype=float)
-    return EkfState(state.stamp_ns, fr.retract(state.X_PO, d[:6]), state.bias_rad + d[6:],
-                    np.asarray(P, dtype=float))
+    m = state.m
+    return EkfState(state.stamp_ns, fr.retract(state.X_PO, d[:6]), state.bias_rad + d[6:6 + m],
+                    np.asarray(P, dtype=float), state.camera_ids, state.camera_err + d[6 + m:])
+
+
+def with_camera(state: EkfState, camera_id: str, sigma_pos_m: float,
+                sigma_rot_rad: float) -> EkfState:
+    """``state`` with the 6 extrinsic states of ``camera_id`` appended: correction 0, variance
+    ``sigma^2`` per axis, uncorrelated with the rest (the calibration's own error)."""
+    if camera_id in state.camera_ids:
+        raise ValueError(f"with_camera: camera {camera_id} is estimated already")
+    n = state.P.shape[0]
+    P = np.zeros((n + 6, n + 6))
+    P[:n, :n] = state.P
+    P[n:n + 3, n:n + 3] = np.eye(3) * sigma_pos_m**2
+    P[n + 3:, n + 3:] = np.eye(3) * sigma_rot_rad**2
+    return EkfState(state.stamp_ns, state.X_PO, state.bias_rad, P,
+                    (*state.camera_ids, camera_id), np.concatenate([state.camera_err,
+                                                                    np.zeros(6)]))
 
 
 def update_with_info(prior: EkfState, cands: ContactsLike, config: EkfConfig, *,
@@ -408,6 +464,8 @@ def update_with_info(prior: EkfState, cands: ContactsLike, config: EkfConfig, *,
     meas = contact_measurement(cands, lin.X_PO[:3, 3], config.measurement)
     H, k = meas.H, meas.rows_per_contact
     P = prior.P
+    if H.shape[1] < P.shape[0]:  # camera states: contacts do not depend on them
+        H = np.hstack([H, np.zeros((H.shape[0], P.shape[0] - H.shape[1]))])
     # (1) innovation z - h with z = 0, moved to the prior when linearised elsewhere (IEKF)
     r = -meas.h
     if at is not None:

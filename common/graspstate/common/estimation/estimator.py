@@ -466,8 +466,14 @@ class GraspEKF:
     def _apply_visual(self, vis: VisualInputs, order_ns: int) -> FeatureOutcome:
         """Fuse one feature set into the current posterior and remember it."""
         assert self._state is not None
-        res = pixel_update(self._state, vis.camera, vis.pixels_px, vis.points_O,
-                           self.config.pixel_config(), sigma_px=vis.sigma_px)
+        cfg, prior = self.config, self._state
+        if ((cfg.sigma_camera_pos_m > 0.0 or cfg.sigma_camera_rot_rad > 0.0)
+                and vis.camera.camera_id not in prior.camera_ids):
+            # its first set: the camera's extrinsic correction joins the state
+            prior = ekf.with_camera(prior, vis.camera.camera_id, cfg.sigma_camera_pos_m,
+                                    cfg.sigma_camera_rot_rad)
+        res = pixel_update(prior, vis.camera, vis.pixels_px, vis.points_O,
+                           cfg.pixel_config(), sigma_px=vis.sigma_px)
         gated = int(np.sum(np.isfinite(res.nis) & ~res.used))
         self.stats.features_gated += gated
         if res.skipped is None:
@@ -511,7 +517,7 @@ class GraspEKF:
         post = self._state
         assert post is not None
         if self.mode is Mode.RIGID:
-            self._state = ekf.EkfState(inputs.stamp_ns, post.X_PO, post.bias_rad, post.P)
+            self._state = dataclasses.replace(post, stamp_ns=inputs.stamp_ns)
             self._last_fused = inputs
             self.stats.fused += 1
             return _Outcome(inputs.stamp_ns, None, None, flags)
@@ -527,7 +533,7 @@ class GraspEKF:
             prior = ekf.predict_between(post, last.q_meas_rad, last.stamp_ns, inputs.q_meas_rad,
                                         inputs.stamp_ns, drive, cfg)
         # Linearised where the contacts were computed: the last posterior, at the new stamp.
-        at = ekf.EkfState(prior.stamp_ns, post.X_PO, post.bias_rad, prior.P)
+        at = post.with_covariance_of(prior)
         scale = self._noise_scale(inputs.stamp_ns, first)
         res, seen = self._update(prior, at, used, scale)
         health_res, health_seen = res, seen
@@ -552,7 +558,7 @@ class GraspEKF:
                 break
             last_size = size
             self.stats.iterations += 1
-            at = ekf.EkfState(prior.stamp_ns, res.state.X_PO, res.state.bias_rad, prior.P)
+            at = res.state.with_covariance_of(prior)
             used, forces = self.select_contacts(self.candidates(at, inputs.q_meas_rad),
                                                 inputs.tau_Nm)
             drive = self._driving(used)

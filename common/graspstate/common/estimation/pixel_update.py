@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from graspstate.common.estimation import ekf
+from graspstate.common.estimation.camera_states import corrected_camera, extrinsic_jacobian
 from graspstate.common.vision.camera import PinholeCamera
 
 F64 = NDArray[np.float64]
@@ -64,12 +65,20 @@ class PixelUpdateResult(NamedTuple):
 
 def _rows(state: ekf.EkfState, camera: PinholeCamera, points_O: F64,
           ) -> tuple[F64, F64, NDArray[np.bool_]]:
-    """Predicted pixels (n, 2), the rows d pixel / d delta (n, 2, 6+m), and which project."""
-    uv, _ = camera.project(state.X_PO, points_O)
-    visible = camera.in_image(uv)
-    J = camera.projection_jacobian(state.X_PO, points_O)
+    """Predicted pixels (n, 2), the rows d pixel / d delta (n, 2, 6+m+6k), and which project.
+    A camera whose extrinsics are states is used as corrected by them, and its rows get the
+    pixels' Jacobian with respect to its correction (:mod:`camera_states`)."""
+    block = state.camera_block(camera.camera_id)
+    seen_by = camera
+    if block is not None:
+        c = state.camera_err[block - 6 - state.m: block - state.m]
+        seen_by = corrected_camera(camera, c)
+    uv, _ = seen_by.project(state.X_PO, points_O)
+    visible = seen_by.in_image(uv)
     H = np.zeros((len(points_O), 2, state.P.shape[0]))
-    H[:, :, :6] = J
+    H[:, :, :6] = seen_by.projection_jacobian(state.X_PO, points_O)
+    if block is not None:
+        H[:, :, block:block + 6] = extrinsic_jacobian(camera, c, state.X_PO, points_O)
     return uv, H, visible
 
 
@@ -95,7 +104,7 @@ def _fit(prior: ekf.EkfState, camera: PinholeCamera, z: F64, pts: F64, used: NDA
         state = new
         if moved < config.iterate_tol_m:
             break
-        at = ekf.EkfState(prior.stamp_ns, new.X_PO, new.bias_rad, prior.P)
+        at = new.with_covariance_of(prior)
     return state, nis_fused, rows
 
 
