@@ -215,10 +215,14 @@ class EkfConfig:
     pixel_gate_nis: float = 13.8  # chi-square(2) at 0.999: a feature's 2x2 innovation gate
     # Camera extrinsics as states (graspstate.common.estimation.camera_states): the prior std
     # per axis of each camera's calibration error (a hand-eye calibration's accuracy); both 0:
-    # the calibration is taken as exact. Chosen on the tuning set (12 tagged runs): 2 mm /
-    # 0.005 rad and 4 mm / 0.01 rad at 1.5 px gave 5.3 and 5.0 mm, 0.69 and 0.74 deg.
-    sigma_camera_pos_m: float = 0.004
-    sigma_camera_rot_rad: float = 0.01
+    # the calibration is taken as exact. Chosen on the tuning set (12 tagged runs, Monte Carlo
+    # of 10 draws; medians over runs of the median / p95 terminal position error per scenario):
+    # exact (4 px) ketchup 6.6 / 6.8, shampoo 9.7 / 27.7, brush 4.1 / 4.1, water 2.5 / 2.5 mm;
+    # 4 mm / 0.01 rad 5.1 / 8.1, 9.4 / 28.6, 4.3 / 6.1, 3.4 / 4.1; 2 mm / 0.005 rad 4.7 / 6.2,
+    # 9.4 / 27.9, 4.1 / 4.6, 3.3 / 3.4 (rotation 1.6 / 5.5 / 0.4 / 0.2 deg against 2.8 / 5.5 /
+    # 0.5 / 1.5 exact). A wider prior lets more of a draw's initial error settle in the camera.
+    sigma_camera_pos_m: float = 0.002
+    sigma_camera_rot_rad: float = 0.005
     min_features_per_image: int = 4  # fewer after the gate: the image is skipped
     # Features older than the history (history_s) are dropped; newer than the newest joint
     # state by more than this are rejected as stamped in the future (s).

@@ -3,11 +3,13 @@
 A feature is a pair ``(p, x_O)``: a pixel ``p`` (OpenCV convention, px) in the image of one
 camera and the object point ``x_O`` (m, in O) seen there. The measurement is
 ``z = p = pi(K, X_CP X_PO x_O) + noise`` with ``noise ~ N(0, sigma_px^2 I_2)``; its rows
-``H = (d pi / d delta_pose, 0)`` come from
+``H = (d pi / d delta_pose, 0, d pi / d c)`` come from
 :meth:`graspstate.common.vision.camera.PinholeCamera.projection_jacobian` (joint biases do not
-enter a pixel). A camera whose ``X_PC`` comes from a calibration a few millimetres off makes
-errors of a few pixels that are the same in every image: ``sigma_px`` has to cover them, not
-only the detector's sub-pixel noise.
+enter a pixel) and, for a camera whose extrinsics are states, from
+:func:`graspstate.common.estimation.camera_states.extrinsic_jacobian` (the camera then projects
+as corrected by them). A camera whose ``X_PC`` comes from a calibration a few millimetres off
+makes errors of a few pixels that are the same in every image: either its states estimate them
+(the default) or ``sigma_px`` has to cover them, not only the detector's sub-pixel noise.
 
 Per feature, a Mahalanobis gate on its 2x2 innovation block (``gate_nis``, chi-square with 2
 degrees of freedom) rejects wrong matches; features that do not project into the image at the
