@@ -151,3 +151,16 @@ def test_changes_below_the_floor_and_before_a_baseline_are_not() -> None:
     states = _steady_then(h, 1e-4, 2.5, 1000.0, 2.6)
     assert states[-1][1] is Health.DEGRADED
     assert h.report(round(2.56e9)).change_ratio > 100
+
+
+def test_a_pixel_update_after_a_quiet_spell_is_no_change() -> None:
+    """Pixels sit near 1 NIS per row, contacts near 1e-4: a tag coming into view after 3 s of
+    contacts is not a slip (the change test reads contact rows only)."""
+    h = HealthMonitor()
+    for k in range(600):  # 3 s of contacts at 200 Hz, 9 rows at 1e-4 each
+        h.add(k * 5_000_000, 9e-4, 9, 0)
+    h.add(3_000_000_000, 16.0, 16, 0, contacts=False)  # one tag, 4 corners
+    assert h.report(3_000_000_000).state is Health.OK
+    for k in range(1, 11):  # then 50 ms of contacts x1000: a change
+        h.add(3_000_000_000 + k * 5_000_000, 9e-1, 9, 0)
+    assert h.report(3_050_000_000).state is Health.DEGRADED

@@ -330,7 +330,18 @@ def test_vision_and_fusion_fuse_tags_late_and_republish_corrected(pipeline: Pipe
         assert g.camera == "graspstate/camera"
         assert (g.stamp_ns, g.pixels_px, g.points_O) == (w.features.stamp_ns,
                                                          w.features.pixels_px, w.features.points_O)
-    tag = [e for e in estimates.items if e.mode == "joints+torque+apriltag"]
+    # Estimates and progress travel on different keys, in no guaranteed order: wait for the
+    # last joint state's estimate, then for the corrected ones still in flight.
+    def tagged() -> list[messages.GraspEstimate]:
+        return [e for e in estimates.items if e.mode == "joints+torque+apriltag"]
+
+    wait_until(lambda: any(e.stamp_ns == jss[-1].stamp_ns for e in tagged()), 30.0,
+               "the last joint state's estimate", pipeline.procs["fusion-tag"])
+    seen = -1
+    while seen != len(tagged()):
+        seen = len(tagged())
+        time.sleep(0.3)
+    tag = tagged()
     corrected = [e for e in tag if "corrected" in e.flags]
     assert corrected, "late feature sets re-ran later joint states"
     # the last estimate published for each stamp equals the in-process filter given every set

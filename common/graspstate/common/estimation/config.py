@@ -214,7 +214,7 @@ class EkfConfig:
     sigma_pixel_px: float = 1.5
     pixel_gate_nis: float = 13.8  # chi-square(2) at 0.999: a feature's 2x2 innovation gate
     # Camera extrinsics as states (graspstate.common.estimation.camera_states): the prior std
-    # per axis of each camera's calibration error (a hand-eye calibration's accuracy); both 0:
+    # per axis of each camera's calibration error (a hand-eye calibration's accuracy); either 0:
     # the calibration is taken as exact. Chosen on the tuning set (12 tagged runs, Monte Carlo
     # of 10 draws; medians over runs of the median / p95 terminal position error per scenario):
     # exact (4 px) ketchup 6.6 / 6.8, shampoo 9.7 / 27.7, brush 4.1 / 4.1, water 2.5 / 2.5 mm;

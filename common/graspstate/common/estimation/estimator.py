@@ -445,6 +445,13 @@ class GraspEKF:
         stats = dataclasses.replace(self.stats)
         try:
             outcome = self._apply_visual(vis, self._history[-1].order_ns)
+            # counted once, here: a rollback re-applies later sets without counting them again
+            self.stats.features_gated += outcome.gated
+            if outcome.status == "fused":
+                self.stats.feature_sets += 1
+                self.stats.features_fused += outcome.fused
+            else:
+                self.stats.images_skipped += 1
             for entry in later:  # the rollback: every later event from its stored inputs
                 if isinstance(entry.inputs, StepInputs):
                     out = self._step(entry.inputs)
@@ -467,7 +474,7 @@ class GraspEKF:
         """Fuse one feature set into the current posterior and remember it."""
         assert self._state is not None
         cfg, prior = self.config, self._state
-        if ((cfg.sigma_camera_pos_m > 0.0 or cfg.sigma_camera_rot_rad > 0.0)
+        if (cfg.sigma_camera_pos_m > 0.0 and cfg.sigma_camera_rot_rad > 0.0
                 and vis.camera.camera_id not in prior.camera_ids):
             # its first set: the camera's extrinsic correction joins the state
             prior = ekf.with_camera(prior, vis.camera.camera_id, cfg.sigma_camera_pos_m,
@@ -475,15 +482,12 @@ class GraspEKF:
         res = pixel_update(prior, vis.camera, vis.pixels_px, vis.points_O,
                            cfg.pixel_config(), sigma_px=vis.sigma_px)
         gated = int(np.sum(np.isfinite(res.nis) & ~res.used))
-        self.stats.features_gated += gated
         if res.skipped is None:
             self._state = res.state
-            self.health.add(self._state.stamp_ns, res.nis_fused, res.rows_fused, 0)
-            self.stats.feature_sets += 1
-            self.stats.features_fused += int(res.used.sum())
+            self.health.add(self._state.stamp_ns, res.nis_fused, res.rows_fused, 0,
+                            contacts=False)
             outcome = FeatureOutcome("fused", int(res.used.sum()), gated)
         else:
-            self.stats.images_skipped += 1
             outcome = FeatureOutcome("skipped", 0, gated, reason=res.skipped)
         self.health.add_features(self._state.stamp_ns, outcome.fused, gated)
         self._remember(vis, order_ns)

@@ -139,11 +139,15 @@ class HealthMonitor:
             self._features_fused -= f
             self._features_gated -= g
 
-    def add(self, stamp_ns: int, nis_sum: float, dof: int, gated: int) -> None:
-        """One fusion step: the summed NIS of the fused contacts, their rows, and how many
-        penetrating contacts the gate left out."""
+    def add(self, stamp_ns: int, nis_sum: float, dof: int, gated: int, *,
+            contacts: bool = True) -> None:
+        """One update: the summed NIS of its fused rows, their number, and how many
+        penetrating contacts the gate left out. ``contacts`` False for a pixel update: it
+        counts in the window but not in the change test (pixels sit near 1 per row, contacts
+        near 1e-4: a tag coming into view would look like a change)."""
         self._snapshot = None
-        self._change.add(stamp_ns, nis_sum, dof)
+        if contacts:
+            self._change.add(stamp_ns, nis_sum, dof)
         self._window.append((stamp_ns, nis_sum, dof, gated))
         self._nis += nis_sum
         self._dof += dof

@@ -78,7 +78,8 @@ class PnpBaseline:
                              X_PO=Pose.from_matrix(st.X_PO),
                              pose_covariance=st.P[:6, :6].ravel().tolist(),
                              bias_rad=st.bias_rad.tolist(), bias_std_rad=st.bias_std_rad.tolist(),
-                             contacts=[], flags=["vision_only"])
+                             contacts=[], flags=["vision_only"],
+                             feature_sets_fused=self.stats.feature_sets)
 
     def fuse_features(self, camera: PinholeCamera, features: FeatureSet) -> FeatureOutcome:
         if features.source != "apriltag":

@@ -117,6 +117,9 @@ class Simulation:
             realism_rng=np.random.default_rng(streams[4]),
             appearance_rng=np.random.default_rng(streams[5]), hand=hand)
         self.data = mujoco.MjData(self.scene.model)
+        # the model's sliding friction, which a slip lowers while it pushes (copied here, once:
+        # a run left suspended mid-push must not hand its lowered values to the next)
+        self._friction = self.scene.model.geom_friction[:, 0].copy()
         self.driver = drv.Driver(list(self.scene.hand.joint_names), config.driver, config.seed,
                                  self.scene.realism)
         self._step_ns = round(TIMESTEP_S * 1e9)
@@ -153,7 +156,8 @@ class Simulation:
         camera = (CameraRenderer(sc.model, sc.spec.camera.width, sc.spec.camera.height)
                   if self.config.camera else None)
         cam_rate = self.config.driver.camera_rate_hz
-        friction = sc.model.geom_friction[:, 0].copy()  # a slip lowers it while it pushes
+        friction = self._friction
+        sc.model.geom_friction[:, 0] = friction
         try:
             X_PO0 = frames.inverse(sc.palm_pose(d)) @ sc.object_pose(d)
             yield self.key(drv.KEY_SCENE), dv.scene_init(
