@@ -62,7 +62,7 @@ def test_a_correction_moves_the_camera_as_stated() -> None:
     cam = corrected_camera(CAMERA, C)
     expected = CAMERA.X_PC @ fr.pose(fr.so3_exp(C[3:]), C[:3])
     np.testing.assert_allclose(cam.X_PC, expected)
-    J = extrinsic_jacobian(CAMERA, C, X_PO, POINTS_O)
+    J = extrinsic_jacobian(cam, C, X_PO, POINTS_O)
     assert J.shape == (len(POINTS_O), 2, 6) and np.isfinite(J).all()
 
 

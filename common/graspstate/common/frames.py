@@ -52,22 +52,25 @@ def skew(v: ArrayLike) -> F64:
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
-def so3_exp(w: ArrayLike) -> F64:
-    """Rotation matrix of the rotation vector ``w`` (rad), Rodrigues' formula."""
-    # Scalar math on Python floats: this runs several times per fusion step, and numpy's
-    # per-call overhead on 3-vectors dominates its cost.
-    x, y, z = np.asarray(w, dtype=float).tolist()
+def _so3_exp_rows(x: float, y: float, z: float) -> tuple[tuple[float, float, float], ...]:
+    """Rodrigues' formula on Python floats: the rows of ``Exp((x, y, z))``."""
+    # Scalar math: this runs at every predicted joint state and several times per fusion
+    # step, and numpy's per-call overhead on 3-vectors dominates its cost.
     th2 = x * x + y * y + z * z
     if th2 < 1e-16:
         a, b = 1.0, 0.5  # sin(th)/th and (1 - cos(th))/th^2 to second order
     else:
         th = math.sqrt(th2)
         a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
-    return np.array([
-        [1.0 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y],
-        [b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x],
-        [b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y)],
-    ])
+    return ((1.0 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y),
+            (b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x),
+            (b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y)))
+
+
+def so3_exp(w: ArrayLike) -> F64:
+    """Rotation matrix of the rotation vector ``w`` (rad), Rodrigues' formula."""
+    x, y, z = np.asarray(w, dtype=float).tolist()
+    return np.array(_so3_exp_rows(x, y, z))
 
 
 def so3_log(R: ArrayLike) -> F64:
@@ -230,20 +233,11 @@ def pose_error(X_true: ArrayLike, X_est: ArrayLike) -> tuple[float, float]:
 
 def retract(X: ArrayLike, delta: ArrayLike) -> F64:
     """Apply the EKF's pose error ``delta = (dp, dtheta)`` (6,) to ``X``: see the module text."""
-    # Scalar math, as in so3_exp: this runs at every predicted joint state (half the time of
-    # the numpy version, the same values to 1e-16).
+    # Scalar math, as in so3_exp (half the time of the numpy version, the same to 1e-16).
     (r00, r01, r02, px), (r10, r11, r12, py), (r20, r21, r22, pz) = (
         np.asarray(X, dtype=float)[:3].tolist())
     dx, dy, dz, x, y, z = np.asarray(delta, dtype=float).tolist()
-    th2 = x * x + y * y + z * z
-    if th2 < 1e-16:
-        a, b = 1.0, 0.5
-    else:
-        th = math.sqrt(th2)
-        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
-    e00, e01, e02 = 1.0 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y
-    e10, e11, e12 = b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x
-    e20, e21, e22 = b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y)
+    (e00, e01, e02), (e10, e11, e12), (e20, e21, e22) = _so3_exp_rows(x, y, z)
     return np.array([
         [e00 * r00 + e01 * r10 + e02 * r20, e00 * r01 + e01 * r11 + e02 * r21,
          e00 * r02 + e01 * r12 + e02 * r22, px + dx],

@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from graspstate.common import frames
-from graspstate.common.vision.camera import MIN_DEPTH_M, PinholeCamera
+from graspstate.common.vision.camera import PinholeCamera
 
 F64 = NDArray[np.float64]
 
@@ -57,29 +57,17 @@ def right_jacobian(theta: ArrayLike) -> F64:
             + (th - math.sin(th)) / (th2 * th) * W @ W)
 
 
-def extrinsic_jacobian(camera: PinholeCamera, c: ArrayLike, X_PO: ArrayLike,
+def extrinsic_jacobian(corrected: PinholeCamera, c: ArrayLike, X_PO: ArrayLike,
                        points_O: ArrayLike) -> F64:
-    """``d pixel / d c`` (n, 2, 6) of the object points ``points_O`` (n, 3) at ``X_PO``, for the
-    camera as reported (``camera``) and its correction ``c``; zero rows for points behind it."""
+    """``d pixel / d c`` (n, 2, 6) of the object points ``points_O`` (n, 3) at ``X_PO``, for a
+    camera already corrected by ``c`` (:func:`corrected_camera`); zero rows for points behind
+    it."""
     c = np.asarray(c, dtype=float)
-    cam = corrected_camera(camera, c)
-    X_CO = cam.X_CP @ np.asarray(X_PO, dtype=float)
-    pts = np.atleast_2d(np.asarray(points_O, dtype=float))
-    x_C = pts @ X_CO[:3, :3].T + X_CO[:3, 3]
-    h = x_C @ cam.K.T
-    out = np.zeros((len(pts), 2, 6))
-    ok = x_C[:, 2] >= MIN_DEPTH_M
-    if not ok.any():
-        return out
-    uv = h[ok, :2] / h[ok, 2:3]
-    # d uv / d x_C = (K[:2] - uv K[2]) / h_z, per point (k, 2, 3)
-    d_uv = (cam.K[None, :2, :] - uv[:, :, None] * cam.K[None, 2:3, :]) / h[ok, 2][:, None, None]
-    R_T = frames.so3_exp(c[3:]).T
-    skew_x = np.zeros((len(uv), 3, 3))
-    xs = x_C[ok]
-    skew_x[:, 0, 1], skew_x[:, 0, 2] = -xs[:, 2], xs[:, 1]
-    skew_x[:, 1, 0], skew_x[:, 1, 2] = xs[:, 2], -xs[:, 0]
-    skew_x[:, 2, 0], skew_x[:, 2, 1] = -xs[:, 1], xs[:, 0]
-    out[ok, :, :3] = d_uv @ (-R_T)
-    out[ok, :, 3:] = d_uv @ (skew_x @ right_jacobian(c[3:]))
-    return out
+    x_C = corrected.points_C(np.asarray(X_PO, dtype=float), points_O)
+    d_uv = corrected.pixel_jacobian(x_C)  # (n, 2, 3)
+    d_xC = np.empty((len(x_C), 3, 6))
+    d_xC[:, :, :3] = -frames.so3_exp(c[3:]).T
+    J_r = right_jacobian(c[3:])
+    for i, x in enumerate(x_C):
+        d_xC[i, :, 3:] = frames.skew(x) @ J_r
+    return d_uv @ d_xC

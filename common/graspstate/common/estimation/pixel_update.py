@@ -80,7 +80,7 @@ def _rows(state: ekf.EkfState, camera: PinholeCamera, points_O: F64,
     H = np.zeros((len(points_O), 2, state.P.shape[0]))
     H[:, :, :6] = seen_by.projection_jacobian(state.X_PO, points_O)
     if block is not None:
-        H[:, :, block:block + 6] = extrinsic_jacobian(camera, c, state.X_PO, points_O)
+        H[:, :, block:block + 6] = extrinsic_jacobian(seen_by, c, state.X_PO, points_O)
     return uv, H, visible
 
 

@@ -80,7 +80,7 @@ class PinholeCamera:
     def project(self, X_PO: ArrayLike, points_O: ArrayLike) -> tuple[F64, F64]:
         """Pixels (n, 2) and depths ``z_C`` (n,, m) of object points ``points_O`` (n, 3) with
         the object at ``X_PO``. Points with ``z_C < MIN_DEPTH_M`` get NaN pixels."""
-        x_C = self._points_C(np.asarray(X_PO, dtype=float), points_O)
+        x_C = self.points_C(np.asarray(X_PO, dtype=float), points_O)
         z = x_C[:, 2]
         ok = z >= MIN_DEPTH_M
         uv = np.full((len(z), 2), np.nan)
@@ -94,18 +94,24 @@ class PinholeCamera:
         X = np.asarray(X_PO, dtype=float)
         pts = np.atleast_2d(np.asarray(points_O, dtype=float))
         r_P = pts @ X[:3, :3].T  # R x_O: the point from the object origin, in P
-        x_C = self._points_C(X, pts)
+        d_uv = self.pixel_jacobian(self.points_C(X, pts))  # (n, 2, 3)
         R_CP = self.X_CP[:3, :3]
-        out = np.zeros((len(pts), 2, 6))
-        h = x_C @ self.K.T
+        out = np.empty((len(pts), 2, 6))
         for i in range(len(pts)):
-            c = h[i, 2]
-            if x_C[i, 2] < MIN_DEPTH_M:
-                continue
-            uv = h[i, :2] / c
-            d_uv_d_xC = (self.K[:2] - np.outer(uv, self.K[2])) / c  # (2, 3)
-            d_xC = R_CP @ np.hstack([np.eye(3), -frames.skew(r_P[i])])  # (3, 6)
-            out[i] = d_uv_d_xC @ d_xC
+            out[i] = d_uv[i] @ (R_CP @ np.hstack([np.eye(3), -frames.skew(r_P[i])]))
+        return out
+
+    def pixel_jacobian(self, x_C: ArrayLike) -> F64:
+        """``d pixel / d x_C`` (n, 2, 3) at camera-frame points ``x_C`` (n, 3) m, i.e.
+        ``(K[:2] - uv K[2]) / h_z`` with ``h = K x_C``; zero for points nearer than
+        ``MIN_DEPTH_M``."""
+        x = np.atleast_2d(np.asarray(x_C, dtype=float))
+        out = np.zeros((len(x), 2, 3))
+        ok = x[:, 2] >= MIN_DEPTH_M
+        h = x[ok] @ self.K.T
+        uv = h[:, :2] / h[:, 2:3]
+        hz = h[:, 2, None, None]
+        out[ok] = (self.K[None, :2, :] - uv[:, :, None] * self.K[None, 2:3, :]) / hz
         return out
 
     def in_image(self, uv: ArrayLike, margin_px: float = 0.0) -> NDArray[np.bool_]:
@@ -116,7 +122,9 @@ class PinholeCamera:
                     & (uv[:, 1] >= -0.5 + margin_px)
                     & (uv[:, 1] <= self.height - 0.5 - margin_px))
 
-    def _points_C(self, X_PO: F64, points_O: ArrayLike) -> F64:
+    def points_C(self, X_PO: F64, points_O: ArrayLike) -> F64:
+        """Object points ``points_O`` (n, 3) in the camera frame C (m) with the object at
+        ``X_PO``."""
         pts = np.atleast_2d(np.asarray(points_O, dtype=float))
         if pts.shape[1] != 3:
             raise ValueError(f"points_O must be (n, 3), got {pts.shape}")
