@@ -6,6 +6,7 @@ built in tmp_path for the analytic cases.
 
 from __future__ import annotations
 
+import functools
 import json
 from collections.abc import Callable
 from pathlib import Path
@@ -19,11 +20,13 @@ from graspstate.common import frames as fr
 from graspstate.common import messages
 from graspstate.common.estimation.contacts import (
     ContactCandidates,
+    Keep,
     broad_phase,
     contacts_from_gjk,
     grasp_matrix_rows,
     link_object_distance,
 )
+from graspstate.common.estimation.torque import finger_chains, torque_candidate_mask
 from graspstate.common.grasp_synthesis import grid_touching_state
 from graspstate.common.models.hand import DEFAULT_HAND_URDF, HandModel
 from graspstate.common.models.objects import ObjectModel
@@ -464,3 +467,62 @@ def test_remembered_distances_never_change_the_result(hand: HandModel,
 
     n_cands, n_cold, n_warm = _in_fresh_thread(twice)
     assert n_warm == n_cands < n_cold, (n_cands, n_cold, n_warm)
+
+
+@pytest.mark.parametrize("touch", [0.0, 0.002])
+def test_kept_candidates_are_those_the_stages_use(hand: HandModel, shampoo: ObjectModel,
+                                                  touch: float) -> None:
+    """``Keep.FINGER_NEAREST`` gives exactly, bit for bit, the candidates of ``Keep.ALL`` that
+    the torque stage sees (touching, and per finger the nearest other), ``Keep.TOUCHING`` the
+    touching ones, at states around a grasp; each policy on its own thread (its own pair
+    table), so that the coal queries it needs along the same states compare."""
+    import coal
+
+    q0, X0 = grid_touching_state(hand, shampoo)
+    fingers = finger_chains(hand)
+    rng = np.random.default_rng(5)
+    states = [(np.clip(q0 + rng.normal(0, 0.05, hand.nq), hand.q_lower, hand.q_upper),
+               fr.retract(X0, np.r_[rng.normal(0, 0.004, 3), rng.normal(0, 0.05, 3)]))
+              for _ in range(40)]
+    real = coal.distance
+
+    def run(keep: Keep) -> tuple[list[ContactCandidates], int]:
+        calls = [0]
+
+        def counting(*args: object) -> float:
+            calls[0] += 1
+            return real(*args)
+
+        ws = hand.new_workspace()
+        coal.distance = counting
+        try:
+            out = [contacts_from_gjk(hand, ws, shampoo, X, q, keep=keep, fingers=fingers,
+                                     touch_distance_m=touch) for q, X in states]
+        finally:
+            coal.distance = real
+        return out, calls[0]
+
+    got = {keep: _in_fresh_thread(functools.partial(run, keep)) for keep in Keep}
+    for i, everything in enumerate(got[Keep.ALL][0]):
+        d = np.asarray(everything.distance_m)
+        for keep, want in ((Keep.FINGER_NEAREST,
+                            everything.select(torque_candidate_mask(everything, fingers, touch))),
+                           (Keep.TOUCHING, everything.select(d < touch))):
+            for name in ("link_index", "piece_index", "distance_m", "c_o_P", "c_f_P",
+                         "normal_P", "J"):
+                np.testing.assert_array_equal(getattr(got[keep][0][i], name),
+                                              getattr(want, name), err_msg=f"{keep}: {name}")
+    sizes = {keep: sum(len(c) for c in out) for keep, (out, _) in got.items()}
+    calls = {keep: n for keep, (_, n) in got.items()}
+    assert 0 < sizes[Keep.TOUCHING] < sizes[Keep.FINGER_NEAREST] < sizes[Keep.ALL], sizes
+    assert calls[Keep.TOUCHING] < calls[Keep.FINGER_NEAREST] < calls[Keep.ALL], calls
+
+
+def test_finger_nearest_needs_the_fingers(hand: HandModel, shampoo: ObjectModel) -> None:
+    q0, X0 = grid_touching_state(hand, shampoo)
+    with pytest.raises(ValueError, match="fingers"):
+        contacts_from_gjk(hand, hand.new_workspace(), shampoo, X0, q0, keep=Keep.FINGER_NEAREST)
+
+
+def test_the_query_names_every_keep() -> None:
+    assert messages.CANDIDATE_KEEP == tuple(k.value for k in Keep)

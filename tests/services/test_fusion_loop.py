@@ -63,11 +63,11 @@ class SlowContacts(LocalContacts):
         super().__init__(hand, obj)
         self.delay_s, self.fail_q = delay_s, fail_q
 
-    def candidates(self, X_PO: Any, q_rad: Any, max_distance_m: float) -> Any:
+    def candidates(self, X_PO: Any, q_rad: Any, max_distance_m: float, *args: Any) -> Any:
         time.sleep(self.delay_s)
         if any(np.allclose(q_rad, q, atol=0, rtol=0) for q in self.fail_q):
             raise ContactSourceError("kinematics/query: no reply (test)")
-        return super().candidates(X_PO, q_rad, max_distance_m)
+        return super().candidates(X_PO, q_rad, max_distance_m, *args)
 
 
 @pytest.fixture(scope="module")

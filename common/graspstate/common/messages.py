@@ -268,6 +268,8 @@ class FeatureSet(Message, tag="FeatureSet"):
 
 
 HEALTH_STATES = ("ok", "degraded", "lost")
+# ContactQuery.keep: the values of graspstate.common.estimation.contacts.Keep (tested equal)
+CANDIDATE_KEEP = ("all", "finger_nearest", "touching")
 
 
 class GraspEstimate(Message, tag="GraspEstimate"):
@@ -488,7 +490,9 @@ class CandidateSet(Message, tag="CandidateSet"):
 class ContactQuery(Message, tag="ContactQuery"):
     """Fusion asks kinematics for the contact candidates at a state: object pose ``X_PO`` in P
     (4x4 row-major), bias-corrected joints ``q_rad`` (hand order), the hand and object model ids
-    (as in :class:`SceneInit`) and the candidate distance bound (m).
+    (as in :class:`SceneInit`), the candidate distance bound (m), and which candidates it uses
+    (``keep``: ``all``, ``finger_nearest`` or ``touching``, with ``d < touch_distance_m`` (m)
+    touching; :class:`~graspstate.common.estimation.contacts.Keep`).
     Reply: :class:`CandidateSet`."""
 
     hand_model: str
@@ -496,6 +500,8 @@ class ContactQuery(Message, tag="ContactQuery"):
     X_PO: list[float]
     q_rad: list[float]
     max_distance_m: float
+    keep: str = "all"
+    touch_distance_m: float = 0.0
 
     def check(self) -> None:
         _pose_matrix("X_PO", self.X_PO)
@@ -503,6 +509,8 @@ class ContactQuery(Message, tag="ContactQuery"):
         _finite("max_distance_m", [self.max_distance_m])
         if self.max_distance_m < 0.0:
             raise ValueError(f"field `max_distance_m` is {self.max_distance_m}, expected >= 0")
+        _choice("keep", self.keep, CANDIDATE_KEEP)
+        _finite("touch_distance_m", [self.touch_distance_m])
 
 
 class TorqueQuery(Message, tag="TorqueQuery"):

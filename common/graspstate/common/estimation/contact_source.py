@@ -21,7 +21,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from graspstate.common.estimation.contacts import ContactCandidates, contacts_from_gjk
+from graspstate.common.estimation.contacts import ContactCandidates, Keep, contacts_from_gjk
 from graspstate.common.estimation.torque import (
     TorqueConfig,
     finger_chains,
@@ -42,8 +42,10 @@ class ContactSourceError(RuntimeError):
 class ContactSource(Protocol):
     """The two stages the estimator asks for contacts."""
 
-    def candidates(self, X_PO: F64, q_rad: F64, max_distance_m: float) -> ContactCandidates:
-        """Link-object pairs within ``max_distance_m`` (m) at ``X_PO`` and joints ``q_rad``."""
+    def candidates(self, X_PO: F64, q_rad: F64, max_distance_m: float, keep: Keep = Keep.ALL,
+                   touch_distance_m: float = 0.0) -> ContactCandidates:
+        """Link-object pairs within ``max_distance_m`` (m) at ``X_PO`` and joints ``q_rad``, those
+        ``keep`` asks for (``d < touch_distance_m`` touching; :class:`~.contacts.Keep`)."""
         ...
 
     def torque_contacts(self, cands: ContactCandidates, tau_Nm: F64,
@@ -60,9 +62,11 @@ class LocalContacts:
         self._ws = hand.new_workspace()
         self._chains = finger_chains(hand)
 
-    def candidates(self, X_PO: F64, q_rad: F64, max_distance_m: float) -> ContactCandidates:
+    def candidates(self, X_PO: F64, q_rad: F64, max_distance_m: float, keep: Keep = Keep.ALL,
+                   touch_distance_m: float = 0.0) -> ContactCandidates:
         return contacts_from_gjk(self.hand, self._ws, self.obj, X_PO, q_rad,
-                                 max_distance_m=max_distance_m)
+                                 max_distance_m=max_distance_m, keep=keep, fingers=self._chains,
+                                 touch_distance_m=touch_distance_m)
 
     def torque_contacts(self, cands: ContactCandidates, tau_Nm: F64,
                         config: TorqueConfig) -> tuple[B, F64]:

@@ -43,6 +43,8 @@ of the paper for hard-finger contacts (with the frames.py error state, the paper
 
 from __future__ import annotations
 
+import enum
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from typing import NamedTuple
@@ -64,7 +66,7 @@ from graspstate.common.geometry import transform3s
 from graspstate.common.models.hand import HandModel, HandWorkspace
 from graspstate.common.models.objects import ObjectModel
 
-__all__ = ["ContactCandidates", "PairDistance", "broad_phase", "contacts_from_gjk",
+__all__ = ["ContactCandidates", "Keep", "PairDistance", "broad_phase", "contacts_from_gjk",
            "grasp_matrix_rows", "link_object_distance"]
 
 F64 = NDArray[np.float64]
@@ -270,15 +272,41 @@ def link_object_distance(hand: HandModel, link_index: int, X_PF: ArrayLike, obj:
     return best
 
 
+class Keep(enum.Enum):
+    """Which links :func:`contacts_from_gjk` returns, of those within ``max_distance_m``.
+
+    - ``ALL``: every one (the paper's torque stage sees them all).
+    - ``FINGER_NEAREST``: the touching ones (``d < touch_distance_m``) and, per finger, the
+      nearest of the others (trunk links, finger -1, only when touching): what the estimator's
+      torque stage sees (:func:`~graspstate.common.estimation.torque.torque_candidate_mask`).
+    - ``TOUCHING``: the touching ones only: all that the modes without torques use.
+
+    The links left out are not computed at all (no GJK where a lower bound shows that a link can
+    neither touch nor be its finger's nearest, no Jacobian); the ones returned are bit for bit
+    those of ``ALL``.
+    """
+
+    ALL = "all"
+    FINGER_NEAREST = "finger_nearest"
+    TOUCHING = "touching"
+
+
 def contacts_from_gjk(hand: HandModel, ws: HandWorkspace, obj: ObjectModel, X_PO: ArrayLike,
-                      q_rad: ArrayLike, *, max_distance_m: float = 0.01) -> ContactCandidates:
-    """Contact candidates of every hand link with the object at joints ``q_rad`` (nq,) and object
+                      q_rad: ArrayLike, *, max_distance_m: float = 0.01, keep: Keep = Keep.ALL,
+                      fingers: I64 | None = None,
+                      touch_distance_m: float = 0.0) -> ContactCandidates:
+    """Contact candidates of the hand links with the object at joints ``q_rad`` (nq,) and object
     pose ``X_PO`` (4, 4) in P: per link the pair with the smallest signed distance, kept when
-    ``d < max_distance_m`` (the torque stage's candidates; ``d < 0`` are kinematic contacts).
+    ``d < max_distance_m`` and ``keep`` asks for it (:class:`Keep`; ``fingers`` (L,) the finger
+    of each link, :func:`~graspstate.common.estimation.torque.finger_chains`, needed for
+    ``FINGER_NEAREST``; ``d < touch_distance_m`` is touching). In link order. ``d < 0`` are
+    kinematic contacts.
 
     Runs the forward kinematics into ``ws`` (so ``hand.point_jacobian(ws, ...)`` afterwards is at
     ``q_rad``). Conventions: module docstring.
     """
+    if keep is Keep.FINGER_NEAREST and fingers is None:
+        raise ValueError("contacts_from_gjk: Keep.FINGER_NEAREST needs the links' fingers")
     t = pair_table(hand, obj)
     X_PF = hand.link_poses(q_rad, ws)
     X_PO = np.asarray(X_PO, dtype=float)
@@ -287,29 +315,51 @@ def contacts_from_gjk(hand: HandModel, ws: HandWorkspace, obj: ObjectModel, X_PO
     if rows.size == 0:
         return ContactCandidates.empty(hand.nq)
     bds = np.maximum(b.bound[rows, cols], motion_bounds(t, b, rows, cols))
-    keep = np.flatnonzero(bds < max_distance_m)
+    keep_rows = np.flatnonzero(bds < max_distance_m)
     # Per link (rows ascending), its pieces by increasing bound; stop once a bound cannot beat
     # the link's best distance so far.
-    order = keep[np.lexsort((bds[keep], rows[keep]))]
+    order = keep_rows[np.lexsort((bds[keep_rows], rows[keep_rows]))]
     rows_l = rows[order].tolist()
     links_of = b.near[rows[order]].tolist()
     cols_l, bds_l = cols[order].tolist(), bds[order].tolist()
+    # Per link its run [start, end) of pairs; the links in link order (ALL), or by their lowest
+    # bound (the others), so that a finger's nearest so far can rule out its farther links.
+    runs: list[tuple[int, int]] = []
+    for j, li in enumerate(links_of):
+        if j == 0 or li != links_of[j - 1]:
+            runs.append((j, j + 1))
+        else:
+            runs[-1] = (runs[-1][0], j + 1)
+    if keep is not Keep.ALL:
+        runs.sort(key=lambda run: bds_l[run[0]])
+    finger_of = None if fingers is None else fingers.tolist()
+    nearest: dict[int, tuple[float, int]] = {}  # finger -> (d, link) of its nearest non-touching
     t.T_PO.setTransform(X_PO[:3, :3], X_PO[:3, 3])
     X_PS = X_PF[t.shape_link] @ t.X_FS  # (S, 4, 4) every link shape in P, one product
     req, res = t.request, t.result
-    links: list[int] = []
-    best_of_link: list[tuple[int, float, F64, F64, F64]] = []  # piece, d, c_o, c_f, coal normal
+    best_of_link: dict[int, tuple[int, float, F64, F64, F64]] = {}  # link -> piece, d, c_o, c_f, n
     queried: list[tuple[int, int, int, float]] = []  # (row, link, piece, d) of each pair queried
-    j, n_pairs = 0, len(links_of)
-    while j < n_pairs:
+    for j, end in runs:
         li = links_of[j]
-        end = j + 1
-        while end < n_pairs and links_of[end] == li:
-            end += 1
+        # Only a distance below best_d can be kept: max_distance_m for ALL; otherwise the touch
+        # distance, or (FINGER_NEAREST, a finger link) the finger's nearest so far.
+        best_d = max_distance_m
+        if keep is not Keep.ALL:
+            finger = -1 if finger_of is None else finger_of[li]
+            best_d = touch_distance_m
+            if keep is Keep.FINGER_NEAREST and finger >= 0 and finger in nearest:
+                d_near, link_near = nearest[finger]
+                # a lower link index wins a tie: let an equal distance through
+                best_d = max(best_d, d_near if li > link_near else math.nextafter(d_near, math.inf))
+            elif keep is Keep.FINGER_NEAREST and finger >= 0:
+                best_d = max_distance_m
+            best_d = min(best_d, max_distance_m)
+        if bds_l[j] >= best_d:
+            continue
         shapes = t.link_shapes[li]
         for s in shapes:
             t.T_PS[s].setTransform(X_PS[s, :3, :3], X_PS[s, :3, 3])
-        best_d, best = max_distance_m, None
+        best = None
         for jj in range(j, end):
             if bds_l[jj] >= best_d:
                 break  # and so are the link's remaining pairs (sorted by bound)
@@ -323,15 +373,26 @@ def contacts_from_gjk(hand: HandModel, ws: HandWorkspace, obj: ObjectModel, X_PO
                     best_d, best = d, (k, d, res.getNearestPoint1(), res.getNearestPoint2(),
                                        np.array(res.normal))  # the normal is a view: copy
             queried.append((rows_l[jj], li, k, d_pair))
-        j = end
-        if best is not None:
-            links.append(li)
-            best_of_link.append(best)
+        if best is None:
+            continue
+        best_of_link[li] = best
+        if keep is Keep.FINGER_NEAREST and best[1] >= touch_distance_m and finger >= 0:
+            old = nearest.get(finger)
+            # the nearer wins; of equal distances the lower link index (as the torque stage's
+            # stable sort picks)
+            if old is None or (best[1], li) < old:
+                if old is not None:
+                    del best_of_link[old[1]]
+                nearest[finger] = (best[1], li)
+            else:
+                del best_of_link[li]
     if queried:
         remember_queries(t, b, queried)
-    if not links:
+    if not best_of_link:
         return ContactCandidates.empty(hand.nq)
-    pieces, dist, c_o_rows, c_f_rows, coal_n = zip(*best_of_link, strict=True)
+    links = sorted(best_of_link)
+    pieces, dist, c_o_rows, c_f_rows, coal_n = zip(*(best_of_link[li] for li in links),
+                                                   strict=True)
     d, c_o, c_f, n = np.array(dist), np.array(c_o_rows), np.array(c_f_rows), np.array(coal_n)
     # coal's normal is already (c_f - c_o) / d, unit, for both signs; check that cheaply and take
     # the careful path only if not.

@@ -84,7 +84,7 @@ from graspstate.common import frames as fr
 from graspstate.common.estimation import ekf
 from graspstate.common.estimation.config import EkfConfig
 from graspstate.common.estimation.contact_source import ContactSource, LocalContacts
-from graspstate.common.estimation.contacts import ContactCandidates
+from graspstate.common.estimation.contacts import ContactCandidates, Keep
 from graspstate.common.estimation.health import HealthMonitor
 from graspstate.common.estimation.interim import Extrapolator, estimate_message
 from graspstate.common.estimation.pixel_update import pixel_update
@@ -494,9 +494,20 @@ class GraspEKF:
         return outcome
 
     def candidates(self, state: ekf.EkfState, q_meas: F64) -> ContactCandidates:
-        """Contact candidates (GJK) at ``state`` for the measured joints ``q_meas`` (rad)."""
-        return self.contacts.candidates(state.X_PO, q_meas - state.bias_rad,
-                                        self.config.max_distance_m)
+        """Contact candidates (GJK) at ``state`` for the measured joints ``q_meas`` (rad): those
+        the mode can use (:meth:`candidate_keep`)."""
+        cfg = self.config
+        return self.contacts.candidates(state.X_PO, q_meas - state.bias_rad, cfg.max_distance_m,
+                                        self.candidate_keep, cfg.touch_distance_m)
+
+    @property
+    def candidate_keep(self) -> Keep:
+        """Which candidates :meth:`select_contacts` can use, so that no others are computed:
+        the touching ones without torques; with them, also each finger's nearest other one
+        (``torque_nearest_per_chain``), or every one (the paper's torque stage)."""
+        if not self.mode.uses_torque:
+            return Keep.TOUCHING
+        return Keep.FINGER_NEAREST if self.config.torque_nearest_per_chain else Keep.ALL
 
     def select_contacts(self, cands: ContactCandidates, tau: F64 | None,
                         flags: list[str] | None = None) -> tuple[ContactCandidates, F64 | None]:

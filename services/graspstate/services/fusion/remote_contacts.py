@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 
 from graspstate.common import messages
 from graspstate.common.estimation.contact_source import ContactSourceError
-from graspstate.common.estimation.contacts import ContactCandidates
+from graspstate.common.estimation.contacts import ContactCandidates, Keep
 from graspstate.common.estimation.torque import TorqueConfig
 from graspstate.common.log import get_logger
 from graspstate.common.messages import SceneInit
@@ -89,12 +89,14 @@ class RemoteContacts:
         except ContactSourceError as exc:
             log.warning("priming the contact services failed: %s", exc)
 
-    def candidates(self, X_PO: F64, q_rad: F64, max_distance_m: float) -> ContactCandidates:
+    def candidates(self, X_PO: F64, q_rad: F64, max_distance_m: float, keep: Keep = Keep.ALL,
+                   touch_distance_m: float = 0.0) -> ContactCandidates:
         self._seq += 1
         query = messages.ContactQuery(
             stamp_ns=self.stamp_ns, seq=self._seq, hand_model=self.scene.hand_model,
             object_model=self.scene.object_model, X_PO=np.asarray(X_PO).ravel().tolist(),
-            q_rad=np.asarray(q_rad).tolist(), max_distance_m=float(max_distance_m))
+            q_rad=np.asarray(q_rad).tolist(), max_distance_m=float(max_distance_m),
+            keep=keep.value, touch_distance_m=float(touch_distance_m))
         reply = self.queriers.ask(False, query, messages.CandidateSet)
         try:
             return ContactCandidates.from_arrays(reply.candidates, self.hand)

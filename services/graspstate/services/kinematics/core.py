@@ -12,7 +12,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from graspstate.common import messages
-from graspstate.common.estimation.contacts import ContactCandidates, contacts_from_gjk
+from graspstate.common.estimation.contacts import ContactCandidates, Keep, contacts_from_gjk
+from graspstate.common.estimation.torque import finger_chains
 from graspstate.common.models.hand import HandModel
 from graspstate.common.models.objects import ObjectModel
 from graspstate.common.models.registry import hand_named, object_named
@@ -41,17 +42,22 @@ class KinematicsCore:
         self.obj = obj
         self.max_distance_m = float(max_distance_m)
         self._ws = hand.new_workspace()
+        self._fingers = finger_chains(hand)
 
     def candidates(self, X_PO: ArrayLike, q_rad: ArrayLike,
-                   max_distance_m: float | None = None) -> ContactCandidates:
+                   max_distance_m: float | None = None, keep: Keep = Keep.ALL,
+                   touch_distance_m: float = 0.0) -> ContactCandidates:
         """Candidates at object pose ``X_PO`` (4, 4) in P and joints ``q_rad`` (nq,), within
-        ``max_distance_m`` (default: the core's).
+        ``max_distance_m`` (default: the core's), those ``keep`` asks for (``d <
+        touch_distance_m`` touching; :class:`~graspstate.common.estimation.contacts.Keep`).
 
         Raises ``ValueError`` for a non-finite or wrongly shaped input (nothing is computed).
         """
         X, q = _checked(X_PO, q_rad, self.hand.nq)
         bound = self.max_distance_m if max_distance_m is None else max_distance_m
-        return contacts_from_gjk(self.hand, self._ws, self.obj, X, q, max_distance_m=bound)
+        return contacts_from_gjk(self.hand, self._ws, self.obj, X, q, max_distance_m=bound,
+                                 keep=keep, fingers=self._fingers,
+                                 touch_distance_m=touch_distance_m)
 
     def contacts(self, X_PO: ArrayLike, q_rad: ArrayLike, stamp_ns: int,
                  seq: int) -> messages.ContactSet:
@@ -87,6 +93,6 @@ class KinematicsAnswers:
         """The candidates the query asks for, stamped and numbered like it."""
         core = self.core(query.hand_model, query.object_model)
         cands = core.candidates(np.asarray(query.X_PO).reshape(4, 4), query.q_rad,
-                                query.max_distance_m)
+                                query.max_distance_m, Keep(query.keep), query.touch_distance_m)
         return messages.CandidateSet(stamp_ns=query.stamp_ns, seq=query.seq,
                                      candidates=cands.to_arrays(core.hand))
