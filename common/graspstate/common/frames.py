@@ -154,23 +154,26 @@ def transform_points(X_AB: ArrayLike, p_B: ArrayLike) -> F64:
 
 def quat_wxyz_from_matrix(R: ArrayLike) -> F64:
     """Unit quaternion ``(w, x, y, z)`` with ``w >= 0`` of the rotation matrix ``R``."""
-    R = np.asarray(R, dtype=float)
-    t = np.trace(R)
+    # Scalar math: this runs for every published estimate, and numpy's per-call cost on nine
+    # numbers is several times the arithmetic.
+    M = np.asarray(R, dtype=float).tolist()
+    t = M[0][0] + M[1][1] + M[2][2]
     if t > 0.0:
-        s = 2.0 * np.sqrt(t + 1.0)
-        q = np.array([0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s,
-                      (R[1, 0] - R[0, 1]) / s])
+        s = 2.0 * math.sqrt(t + 1.0)
+        q = [0.25 * s, (M[2][1] - M[1][2]) / s, (M[0][2] - M[2][0]) / s, (M[1][0] - M[0][1]) / s]
     else:
-        i = int(np.argmax(np.diag(R)))
+        d = (M[0][0], M[1][1], M[2][2])
+        i = d.index(max(d))
         j, k = (i + 1) % 3, (i + 2) % 3
-        s = 2.0 * np.sqrt(max(1.0 + R[i, i] - R[j, j] - R[k, k], _EPS))
-        q = np.empty(4)
-        q[0] = (R[k, j] - R[j, k]) / s
+        s = 2.0 * math.sqrt(max(1.0 + M[i][i] - M[j][j] - M[k][k], _EPS))
+        q = [0.0] * 4
+        q[0] = (M[k][j] - M[j][k]) / s
         q[1 + i] = 0.25 * s
-        q[1 + j] = (R[j, i] + R[i, j]) / s
-        q[1 + k] = (R[k, i] + R[i, k]) / s
-    q /= np.linalg.norm(q)
-    return q if q[0] >= 0.0 else -q
+        q[1 + j] = (M[j][i] + M[i][j]) / s
+        q[1 + k] = (M[k][i] + M[i][k]) / s
+    norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    sign = 1.0 / norm if q[0] >= 0.0 else -1.0 / norm
+    return np.array([v * sign for v in q])
 
 
 def matrix_from_quat_wxyz(q: ArrayLike) -> F64:

@@ -170,6 +170,11 @@ class EkfState:
             return None
         return 6 + self.m + 6 * self.camera_ids.index(camera_id)
 
+    def at_stamp(self, stamp_ns: int) -> EkfState:
+        """This state, unchanged, at ``stamp_ns`` (its read-only arrays shared)."""
+        return EkfState._trusted(stamp_ns, self.X_PO, self.bias_rad, self.P, self.camera_ids,
+                                 self.camera_err)
+
     def with_covariance_of(self, other: EkfState) -> EkfState:
         """This state's mean with ``other``'s stamp and covariance (an IEKF linearisation point:
         the iterate's mean, the prior's covariance). Same layout required."""

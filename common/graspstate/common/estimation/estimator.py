@@ -532,7 +532,7 @@ class GraspEKF:
         post = self._state
         assert post is not None
         if self.mode is Mode.RIGID:
-            self._state = dataclasses.replace(post, stamp_ns=inputs.stamp_ns)
+            self._state = post.at_stamp(inputs.stamp_ns)
             self._last_fused = inputs
             self.stats.fused += 1
             return _Outcome(inputs.stamp_ns, None, None, flags)
