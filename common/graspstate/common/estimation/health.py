@@ -42,7 +42,9 @@ from collections import deque
 from dataclasses import dataclass
 from functools import lru_cache
 
-from scipy.stats import chi2, norm
+# scipy.special, not scipy.stats: the same quantiles (chi2.ppf(p, k) = 2 gammaincinv(k/2, p),
+# norm.ppf = ndtri) without scipy.stats' import, 0.5 s of every service's start
+from scipy.special import gammaincinv, ndtri
 
 
 class Health(enum.Enum):
@@ -91,12 +93,12 @@ _EXACT_DOF = 64  # up to this many degrees of freedom the quantile is scipy's, c
 
 @lru_cache(maxsize=256)
 def _exact_bound(dof: int, p: float) -> float:
-    return float(chi2.ppf(p, dof)) / dof
+    return 2.0 * float(gammaincinv(0.5 * dof, p)) / dof
 
 
 @lru_cache(maxsize=16)
 def _normal_quantile(p: float) -> float:
-    return float(norm.ppf(p))
+    return float(ndtri(p))
 
 
 def _bound(dof: int, p: float) -> float:
