@@ -41,12 +41,15 @@ def _pinned(pos_mm: float, rot_deg: float, nees: float) -> tuple[float, float, f
 
 
 MC_PINNED: dict[tuple[str, str], tuple[float, float, float]] = {
-    ("ketchup", "joints"): _pinned(22.4, 5.3, 36.7),
-    ("ketchup", "joints+torque"): _pinned(22.9, 5.1, 38.0),
-    ("shampoo", "joints"): _pinned(32.2, 15.9, 28.2),
-    ("shampoo", "joints+torque"): _pinned(32.4, 15.9, 31.1),
-    ("water", "joints"): _pinned(46.6, 8.8, 31.4),
-    ("water", "joints+torque"): _pinned(42.3, 8.7, 33.5),
+    # measured 2026-12-22 with contact_noise_period_s 0.7 (0.2 before: ketchup 22.4 / 5.3 / 36.7
+    # and 22.9 / 5.1 / 38.0, shampoo 32.2 / 15.9 / 28.2 and 32.4 / 15.9 / 31.1, water 46.6 / 8.8 /
+    # 31.4 and 42.3 / 8.7 / 33.5)
+    ("ketchup", "joints"): _pinned(22.3, 5.3, 29.7),
+    ("ketchup", "joints+torque"): _pinned(23.2, 7.0, 30.1),
+    ("shampoo", "joints"): _pinned(34.6, 15.2, 19.6),
+    ("shampoo", "joints+torque"): _pinned(34.6, 15.6, 20.7),
+    ("water", "joints"): _pinned(29.3, 12.8, 22.7),
+    ("water", "joints+torque"): _pinned(29.3, 12.9, 23.2),
 }
 
 
@@ -109,8 +112,8 @@ def first_second_after_contact(path: Path, mode: Mode,
 # scenario -> (mm, deg) pinned, for joints and joints+torque alike
 PERFECT_START_PINNED: dict[str, tuple[float, float]] = {
     name: (1.3 * pos, 1.3 * rot) for name, (pos, rot) in {
-        "brush": (3.9, 11.5), "ketchup": (12.0, 8.4), "pen": (5.2, 27.5), "shampoo": (4.5, 4.2),
-        "water": (3.0, 5.9)}.items()}
+        "brush": (3.8, 10.9), "ketchup": (10.2, 7.2), "pen": (3.4, 27.7), "shampoo": (4.9, 4.8),
+        "water": (3.4, 6.7)}.items()}  # the worse of the two modes, 2026-12-22 (period 0.7 s)
 
 
 @pytest.mark.slow
@@ -177,10 +180,14 @@ def _iterate(path: Path, seconds: float, config: EkfConfig) -> GraspEKF:
 def test_iterates_that_stop_shrinking_end_the_step() -> None:
     """At the shipped ketchup grasp's start the IEKF iterates cycle (the contact set flips):
     without the shrink check several steps run to the 10-iteration cap; with it (the default)
-    they stop where the steps stop shrinking, and the error stays where it was."""
+    they stop where the steps stop shrinking, and the error stays where it was. The default's
+    guard also holds its own: at most two capped steps."""
     path = RECORDINGS / "ketchup.mcap"
-    cycling = _iterate(path, 8.0, EkfConfig(iterate_shrink=None))
-    guarded = _iterate(path, 8.0, EkfConfig())
+    # With the contact noise per 0.2 s (the default until 2026-12-22) the cycles are frequent
+    # there; with the default 0.7 s the contacts pull less and two steps cycle to the cap.
+    cycles = EkfConfig(contact_noise_period_s=0.2)
+    cycling = _iterate(path, 8.0, cycles.replace(iterate_shrink=None))
+    guarded = _iterate(path, 8.0, cycles)
     assert cycling.stats.iterations_capped >= 5, cycling.stats
     assert guarded.stats.iterations_stalled >= 3, guarded.stats
     assert guarded.stats.iterations_capped <= 2, guarded.stats
@@ -189,3 +196,4 @@ def test_iterates_that_stop_shrinking_end_the_step() -> None:
     assert guarded.state is not None and cycling.state is not None
     moved_mm = 1e3 * fr.pose_error(guarded.state.X_PO, cycling.state.X_PO)[0]
     assert moved_mm < 3.0  # the arbitrary point of the cycle, not a different answer
+    assert _iterate(path, 8.0, EkfConfig()).stats.iterations_capped <= 2

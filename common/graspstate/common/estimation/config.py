@@ -62,6 +62,13 @@ update moves far): NEES 11 / 24, position 17.1 / 17.0 mm; torque contacts at 20 
 16.4 mm; contact noise per 0.2 s instead of 0.04 s (``contact_noise_period_s``): NEES 7 / 10,
 position 18.0 / 16.6 mm. Figures on the reporting set and the
 rate table: ``docs/results.md``, "Estimator issue".
+
+Fourth round (2026-12-22), the same tuning set with 10 draws per run (140 runs per mode): the
+mean NEES was still above 12 on water (13.8 joints, 18.9 joints+torque). The contact noise period
+(the time over which a contact's error stays the same) was taken as the shortest of 0.2 / 0.35 /
+0.5 / 0.7 s that brings every scenario but the pen into 3-12 in both joint modes: 0.7 s (largest
+NEES 13.8 / 18.9 -> 10.7 / 11.8; median position 21.2 / 20.7 -> 19.4 / 19.5 mm, rotation 12.3 /
+11.9 -> 13.5 / 12.2 deg; diverged 10 / 9 -> 6 / 7 of 140).
 """
 
 
@@ -191,12 +198,14 @@ class EkfConfig:
     # the previous one uses them times sqrt(period / dt) (dt capped at the period), so the
     # information a constraint brings per second does not grow with the fusion rate: a contact
     # seen at 200 Hz is not eight times as certain as at 25 Hz. None: the figures per update,
-    # whatever the rate (the paper's form). 0.2 s, not 0.04: a contact's error (the object's
+    # whatever the rate (the paper's form). 0.7 s, not 0.04: a contact's error (the object's
     # shape and scale, link lengths, elastic joints) stays while it rests on the same spot, so
-    # independent information comes about that often, not at every update; on the tuning set
-    # the NEES went 11 -> 7 (joints) and 21 -> 10 (joints+torque), position +0.9 / +0.2 mm;
-    # 0.5 s gave 4.7 / 7.9 with joints+torque no better than joints.
-    contact_noise_period_s: float | None = 0.2
+    # independent information comes about that often, not at every update. On the tuning set
+    # 0.2 s took the NEES from 11 / 21 to 7 / 10 (joints / joints+torque, 3 draws per run); with
+    # 10 draws per run water and ketchup were still above 12, and 0.7 s is the shortest of 0.2 /
+    # 0.35 / 0.5 / 0.7 that brings every scenario but the pen into 3-12 in both joint modes
+    # (module docstring, fourth round).
+    contact_noise_period_s: float | None = 0.7
 
 
     # --- vision (graspstate.common.estimation.pixel_update) ----------------------------------
