@@ -50,10 +50,11 @@ KINDS = {"foxglove.FrameTransforms", "foxglove.SceneUpdate", "foxglove.Compresse
 BIAS_MODE = "joints"  # the Bridge corrects the links with the first mode that is not rigid
 
 
-def short_recording(path: Path, start_s: float = 2.0, end_s: float = 3.0) -> tuple[
+def short_recording(path: Path, start_s: float = 2.5, end_s: float = 3.5) -> tuple[
         list[JointState], dict[int, GraspEstimate], SceneInit]:
     """Seconds ``start_s``..``end_s`` of ketchup (the grasp closing: contacts, joint biases
-    estimated) with every mode's estimates (as eval --record keys) and the truth, in one file,
+    estimated; the thumb's, which the links check reads, from about 2.3 s on with the default
+    configuration) with every mode's estimates (as eval --record keys) and the truth, in one file,
     the SceneInit re-stamped to the start; the joint states, the bias mode's estimates by stamp
     and the scene."""
     ests = offline.run_estimates(KETCHUP, DEFAULT_MODES, duration_s=end_s)

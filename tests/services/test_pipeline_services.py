@@ -22,13 +22,15 @@ import zenoh
 
 from graspstate.common import messages, transport
 from graspstate.common.estimation.config import EkfConfig
-from graspstate.common.estimation.estimator import GraspEKF
+from graspstate.common.estimation.contacts import Keep
+from graspstate.common.estimation.estimator import GraspEKF, Mode
 from graspstate.common.estimation.torque import infer_torque_contacts
 from graspstate.common.evaluation import load_models
 from graspstate.common.recording import RecordingReader
 from graspstate.common.vision.recorded_features import tag_feature_sets
-from graspstate.services.kinematics.core import KinematicsCore
-from graspstate.services.torque.core import TorqueCore
+from graspstate.services.fusion.remote_contacts import RemoteContacts
+from graspstate.services.kinematics.core import KinematicsAnswers, KinematicsCore
+from graspstate.services.torque.core import TorqueAnswers, TorqueCore
 from tests.helpers import GraspstateProcess, endpoint, free_port, wait_for_service, wait_until
 
 REPO = Path(__file__).resolve().parents[2]
@@ -147,6 +149,11 @@ def test_kinematics_and_torque_answer_as_their_cores(pipeline: Pipeline, ketchup
         assert got.stamp_ns == js.stamp_ns
         assert got.candidates == want.to_arrays(hand)  # float64 all the way: equal, not close
         assert len(want) > 0
+        for keep in (Keep.FINGER_NEAREST, Keep.TOUCHING):  # the service honours the query's keep
+            kept = ask(pipeline.router, f"{NS}/kinematics/query",
+                       msgspec.structs.replace(query, keep=keep.value), messages.CandidateSet)
+            assert isinstance(kept, messages.CandidateSet), kept
+            assert kept.candidates == kin.candidates(X, q, 0.01, keep).to_arrays(hand)
         tq_query = messages.TorqueQuery(
             stamp_ns=js.stamp_ns, hand_model=ketchup.scene.hand_model, candidates=got.candidates,
             tau_Nm=list(js.tau_Nm or []), friction_angle_rad=cfg.friction_angle_rad,
@@ -439,3 +446,52 @@ def test_extracted_features_render_the_view_fusion_answers(pipeline: Pipeline,
     # an estimate at every joint state; its accuracy depends on the views, i.e. on timing
     # (docs/results.md, Pipeline issue), so only its sanity is asserted here
     assert res.steps == 1201 and 0.0 <= res.terminal_pos_err_mm < 50.0
+
+
+class _RecordingQueriers:
+    """Stands in for the Zenoh queriers: answers contact queries with the kinematics core in
+    this process and keeps each request."""
+
+    kinematics_key = "test/kinematics/query"
+    torque_key = "test/torque/query"
+
+    def __init__(self) -> None:
+        self.requests: list[messages.ContactQuery] = []
+        self.kinematics, self.torque = KinematicsAnswers(), TorqueAnswers()
+
+    def ask(self, torque: bool, request: messages.Message,
+            reply_type: type[messages.M]) -> messages.M:
+        reply: messages.Message
+        if torque:
+            reply = self.torque.answer(messages.decode(messages.TorqueQuery,
+                                                       messages.encode(request)))
+        else:
+            assert isinstance(request, messages.ContactQuery)
+            self.requests.append(request)
+            reply = self.kinematics.answer(messages.decode(messages.ContactQuery,
+                                                           messages.encode(request)))
+        return messages.decode(reply_type, messages.encode(reply))
+
+
+@pytest.mark.parametrize(("mode", "keep"), [(Mode.JOINTS, Keep.TOUCHING),
+                                            (Mode.JOINTS_TORQUE, Keep.FINGER_NEAREST)])
+def test_remote_contacts_ask_for_the_mode_s_candidates(ketchup: Recorded, mode: Mode,
+                                                       keep: Keep) -> None:
+    """The fusion service's contact source puts the estimator's keep and touch distance into
+    its queries, and gets the in-process candidates back."""
+    hand, obj = load_models(ketchup.scene)
+    config = EkfConfig(touch_distance_m=0.001)
+    queriers = _RecordingQueriers()
+    remote = RemoteContacts(queriers, hand, ketchup.scene)  # type: ignore[arg-type]
+    f = GraspEKF(hand, obj, ketchup.scene, mode, config, contacts=remote)
+    assert f.candidate_keep is keep
+    js = ketchup.joint_states[len(ketchup.joint_states) // 2]
+    assert f.state is None and f.step(js) is not None and f.state is not None
+    assert queriers.requests  # the first step's search (and its IEKF iterates)
+    for request in queriers.requests:
+        assert (request.keep, request.touch_distance_m) == (keep.value, 0.001)
+    request = queriers.requests[0]
+    q = np.asarray(request.q_rad)
+    want = KinematicsCore(hand, obj).candidates(f.scene.X_PO_init.matrix(), q, 0.01, keep, 0.001)
+    got = remote.candidates(f.scene.X_PO_init.matrix(), q, 0.01, keep, 0.001)
+    assert got.to_arrays(hand) == want.to_arrays(hand)

@@ -511,6 +511,9 @@ class ContactQuery(Message, tag="ContactQuery"):
             raise ValueError(f"field `max_distance_m` is {self.max_distance_m}, expected >= 0")
         _choice("keep", self.keep, CANDIDATE_KEEP)
         _finite("touch_distance_m", [self.touch_distance_m])
+        if self.touch_distance_m < 0.0:
+            raise ValueError(f"field `touch_distance_m` is {self.touch_distance_m}, "
+                             "expected >= 0")
 
 
 class TorqueQuery(Message, tag="TorqueQuery"):

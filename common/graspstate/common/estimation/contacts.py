@@ -34,7 +34,9 @@ last box bounds minus that motion (recomputed once a link moved 0.5 mm). At join
 motion between calls is tiny, so about one coal query per candidate link remains. They only
 skip pairs that cannot win, so the result is the same bit for bit as without them (as a fresh
 thread computes it). The GJK/EPA tolerance is 1e-9 m (coal's default 1e-6 m would show in
-the finite-difference checks of the Jacobians).
+the finite-difference checks of the Jacobians). With :class:`Keep` other than ``ALL`` a link is
+also skipped when its lowest bound shows it can neither touch nor beat its finger's nearest so
+far (links taken by their lowest bound), and no Jacobian is formed for it.
 
 The object twist ``(v, omega)`` in P (``v`` of the object origin) moves a point ``c`` fixed on the
 object at ``c_dot = v + omega x (c - p_PO)``: :func:`grasp_matrix_rows` gives that map, ``G^T``
@@ -395,9 +397,11 @@ def contacts_from_gjk(hand: HandModel, ws: HandWorkspace, obj: ObjectModel, X_PO
                                                    strict=True)
     d, c_o, c_f, n = np.array(dist), np.array(c_o_rows), np.array(c_f_rows), np.array(coal_n)
     # coal's normal is already (c_f - c_o) / d, unit, for both signs; check that cheaply and take
-    # the careful path only if not.
-    if np.abs(np.einsum("ij,ij->i", n, n) - 1.0).max() > 1e-9:
-        n = _normals(d, c_o, c_f, n)
+    # the careful path only for the rows where not (row by row: a link's normal does not depend
+    # on which other links were returned, see Keep).
+    bad = np.abs(np.einsum("ij,ij->i", n, n) - 1.0) > 1e-9
+    if bad.any():
+        n[bad] = _normals(d[bad], c_o[bad], c_f[bad], n[bad])
     link_index = np.array(links, dtype=np.int64)
     return ContactCandidates._trusted(link_index, np.array(pieces, dtype=np.int64), c_o, c_f, n,
                                       d, hand.point_jacobians(ws, link_index, c_f))
