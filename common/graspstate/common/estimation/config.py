@@ -68,7 +68,7 @@ mean NEES was still above 12 on water (13.8 joints, 18.9 joints+torque). The con
 (the time over which a contact's error stays the same) was taken as the shortest of 0.2 / 0.35 /
 0.5 / 0.7 s that brings every scenario but the pen into 3-12 in both joint modes: 0.7 s (largest
 NEES 13.8 / 18.9 -> 10.7 / 11.8; median position 21.2 / 20.7 -> 19.4 / 19.5 mm, rotation 12.3 /
-11.9 -> 13.5 / 12.2 deg; diverged 10 / 9 -> 6 / 7 of 140).
+11.9 -> 13.5 / 12.2 deg; diverged 10 / 9 -> 6 / 7 of 120 draws of the bottles).
 """
 
 
