@@ -293,6 +293,21 @@ class Keep(enum.Enum):
     TOUCHING = "touching"
 
 
+def _keepable_below(keep: Keep, link: int, finger_nearest: tuple[float, int] | None,
+                    on_finger: bool, touch_distance_m: float, max_distance_m: float) -> float:
+    """The distance below which ``keep`` keeps ``link``: ``max_distance_m`` for ``ALL`` and for
+    the first link of a finger (``FINGER_NEAREST``); else the touch distance, or the distance
+    ``(d, link)`` of the finger's nearest so far if larger (a lower link index wins a tie, as in
+    the torque stage's stable sort: an equal distance gets through)."""
+    if keep is Keep.ALL or (keep is Keep.FINGER_NEAREST and on_finger and finger_nearest is None):
+        return max_distance_m
+    below = touch_distance_m
+    if keep is Keep.FINGER_NEAREST and finger_nearest is not None:
+        d_near, link_near = finger_nearest
+        below = max(below, d_near if link > link_near else math.nextafter(d_near, math.inf))
+    return min(below, max_distance_m)
+
+
 def contacts_from_gjk(hand: HandModel, ws: HandWorkspace, obj: ObjectModel, X_PO: ArrayLike,
                       q_rad: ArrayLike, *, max_distance_m: float = 0.01, keep: Keep = Keep.ALL,
                       fingers: I64 | None = None,
@@ -343,19 +358,9 @@ def contacts_from_gjk(hand: HandModel, ws: HandWorkspace, obj: ObjectModel, X_PO
     queried: list[tuple[int, int, int, float]] = []  # (row, link, piece, d) of each pair queried
     for j, end in runs:
         li = links_of[j]
-        # Only a distance below best_d can be kept: max_distance_m for ALL; otherwise the touch
-        # distance, or (FINGER_NEAREST, a finger link) the finger's nearest so far.
-        best_d = max_distance_m
-        if keep is not Keep.ALL:
-            finger = -1 if finger_of is None else finger_of[li]
-            best_d = touch_distance_m
-            if keep is Keep.FINGER_NEAREST and finger >= 0 and finger in nearest:
-                d_near, link_near = nearest[finger]
-                # a lower link index wins a tie: let an equal distance through
-                best_d = max(best_d, d_near if li > link_near else math.nextafter(d_near, math.inf))
-            elif keep is Keep.FINGER_NEAREST and finger >= 0:
-                best_d = max_distance_m
-            best_d = min(best_d, max_distance_m)
+        finger = -1 if finger_of is None else finger_of[li]
+        best_d = _keepable_below(keep, li, nearest.get(finger) if finger >= 0 else None,
+                                 finger >= 0, touch_distance_m, max_distance_m)
         if bds_l[j] >= best_d:
             continue
         shapes = t.link_shapes[li]
