@@ -191,7 +191,8 @@ REJECT: list[tuple[type[m.Message], Mutation, str]] = [
     (m.JointState, _set("tau_Nm", [INF, 0.0]), "tau_Nm"),
     (m.JointState, _delete("q_rad"), "q_rad"),  # missing
     (m.JointState, _set("velocity", [0.0, 0.0]), "velocity"),  # unknown
-    (m.JointState, _set("schema_version", 2), "schema_version"),
+    (m.JointState, _set("schema_version", m.SCHEMA_VERSION + 1), "schema_version"),
+    (m.JointState, _set("schema_version", m.OLDEST_READ_SCHEMA_VERSION - 1), "schema_version"),
     (m.JointState, _set("type", "Image"), "type"),  # another type's tag
     (m.Image, _set("data", b"\x00" * 5), "data"),
     (m.Image, _set("encoding", "bmp"), "encoding"),
@@ -232,6 +233,19 @@ def test_invalid_messages_are_rejected_naming_type_and_field(
         m.decode(kind, msgspec.msgpack.encode(d))
     text = str(err.value)
     assert text.startswith(kind.__name__ + ":") and field in text, text
+
+
+def test_older_versions_are_read_and_a_newer_one_refused_with_both_numbers() -> None:
+    d = msgspec.to_builtins(m.example(m.JointState), builtin_types=(bytes,))
+    for v in range(m.OLDEST_READ_SCHEMA_VERSION, m.SCHEMA_VERSION + 1):
+        d["schema_version"] = v
+        assert m.decode(m.JointState, msgspec.msgpack.encode(d)).schema_version == v
+    d["schema_version"] = m.SCHEMA_VERSION + 1
+    with pytest.raises(m.MessageError, match="newer build") as err:
+        m.decode(m.JointState, msgspec.msgpack.encode(d))
+    assert f"{m.OLDEST_READ_SCHEMA_VERSION} to {m.SCHEMA_VERSION}" in str(err.value)
+    # what this build writes is its own version
+    assert m.example(m.JointState).schema_version == m.SCHEMA_VERSION
 
 
 @pytest.mark.parametrize("data", [b"", b"\xc1", b"\x93\x01\x02\x03", msgspec.msgpack.encode(5)])

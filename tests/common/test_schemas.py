@@ -76,8 +76,9 @@ def json_form(msg: m.Message) -> dict[str, Any]:
 
 def test_committed_schemas_equal_the_generated_ones() -> None:
     assert schemas.drifted(REPO / "schemas") == [], "run: python -m graspstate.common.schemas"
-    assert sorted(p.stem for p in (REPO / "schemas").glob("*.json")) == sorted(
-        k.__name__ for k in m.MESSAGE_TYPES)
+    assert sorted(p.stem for p in (REPO / "schemas").glob("*.json")
+                  if p.name != schemas.VERSIONS_FILE) == sorted(k.__name__ for k in m.MESSAGE_TYPES)
+    assert str(m.SCHEMA_VERSION) in schemas.published_versions(REPO / "schemas")
 
 
 def test_schema_text_is_deterministic_json() -> None:
@@ -104,6 +105,28 @@ def test_drift_is_detected_and_fixed_by_writing(tmp_path: Path) -> None:
     assert schemas.main(["--check", "--out", str(tmp_path)]) == 1
     assert schemas.main(["--out", str(tmp_path)]) == 0
     assert schemas.drifted(tmp_path) == ["OldMessage.json (no such message type)"]
+
+
+def test_a_changed_definition_under_a_published_version_is_refused(tmp_path: Path) -> None:
+    schemas.write_schemas(tmp_path)
+    versions = json.loads((tmp_path / schemas.VERSIONS_FILE).read_text())
+    assert versions == {str(m.SCHEMA_VERSION): schemas.fingerprint()}
+    # as if the definitions had changed since this version was published
+    versions[str(m.SCHEMA_VERSION)] = "0" * 64
+    (tmp_path / schemas.VERSIONS_FILE).write_text(json.dumps(versions))
+    (tmp_path / "JointState.json").write_text("{}\n")
+    bad = schemas.drifted(tmp_path)
+    assert bad[0] == "JointState.json (differs)" and "raise SCHEMA_VERSION" in bad[1], bad
+    with pytest.raises(schemas.SchemaVersionError, match="raise SCHEMA_VERSION"):
+        schemas.write_schemas(tmp_path)
+    assert (tmp_path / "JointState.json").read_text() == "{}\n"  # nothing written
+    assert schemas.main(["--out", str(tmp_path)]) == 1
+    # a new number gets its fingerprint recorded beside the old ones
+    (tmp_path / schemas.VERSIONS_FILE).write_text(json.dumps({"1": "f" * 64}))
+    schemas.write_schemas(tmp_path)
+    assert json.loads((tmp_path / schemas.VERSIONS_FILE).read_text()) == {
+        "1": "f" * 64, str(m.SCHEMA_VERSION): schemas.fingerprint()}
+    assert schemas.drifted(tmp_path) == []
 
 
 def test_check_command_passes_on_the_repository() -> None:

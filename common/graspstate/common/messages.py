@@ -6,9 +6,18 @@ order with their shape given by other fields. Every message carries ``stamp_ns``
 the robot's clock, ns), ``seq`` (per-publisher counter) and ``schema_version``.
 
 Decoding is strict: a wrong type, a wrong length, a non-finite number where one is not allowed, a
-missing or unknown field, or an unknown schema version raise :class:`MessageError`, whose text
-names the message type and the field. The JSON Schemas in ``schemas/`` are generated from these
-definitions (``python -m graspstate.common.schemas``); a test fails when they drift.
+missing or unknown field, or a schema version this build does not read raise
+:class:`MessageError`, whose text names the message type and the field. The JSON Schemas in
+``schemas/`` are generated from these definitions (``python -m graspstate.common.schemas``); a
+test fails when they drift.
+
+Versions: every change of a definition raises :data:`SCHEMA_VERSION` (``schemas/versions.json``
+holds each published version's fingerprint, and the drift check fails when the definitions
+change under a published number). A build reads the versions from
+:data:`OLDEST_READ_SCHEMA_VERSION` to its own, so recordings and services of an older build stay
+readable as long as what was added has a default; a message from a newer build is refused with
+both numbers in the text (not with its first unknown field), which is what a robot PC and a
+vision PC running different builds need to hear.
 """
 
 from __future__ import annotations
@@ -23,7 +32,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from graspstate.common import frames
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # what this build writes; 1: every build before 2026-12-23
+OLDEST_READ_SCHEMA_VERSION = 1  # the oldest version this build reads
 
 
 _NUMBER_TYPES = frozenset((float, int))  # exact types: bool and numpy scalars are not numbers here
@@ -82,11 +92,14 @@ class Message(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     schema_version: int = SCHEMA_VERSION
 
     def __post_init__(self) -> None:
-        if isinstance(self.schema_version, bool) or self.schema_version != SCHEMA_VERSION:
+        v = self.schema_version
+        if (isinstance(v, bool) or not isinstance(v, int)
+                or not OLDEST_READ_SCHEMA_VERSION <= v <= SCHEMA_VERSION):
             raise ValueError(
-                f"field `schema_version` is {self.schema_version},"
-                f" this build reads {SCHEMA_VERSION}"
-            )
+                f"field `schema_version` is {v!r}, this build reads "
+                f"{OLDEST_READ_SCHEMA_VERSION} to {SCHEMA_VERSION}"
+                + (" (the sender runs a newer build)" if isinstance(v, int)
+                   and not isinstance(v, bool) and v > SCHEMA_VERSION else ""))
         # stamp_ns must fit MCAP's uint64 log time; int64 keeps it safe for numpy as well.
         _int("stamp_ns", self.stamp_ns)
         if self.stamp_ns >= 1 << 63:
