@@ -253,9 +253,15 @@ def test_shipped_recording_is_what_the_simulator_writes(name: str) -> None:
     # Bit for bit on the machine that wrote them; another CPU's BLAS kernels change the last
     # digits of poses computed from MuJoCo's state (seen: 1e-14 px), so floats are compared to
     # 1e-9 relative. Integers, strings and image bytes must match exactly.
+    # The files may have been written under an older schema version this build reads (the
+    # version is the only field that differs then; messages.SCHEMA_VERSION).
     for (key, stamp, new), (_, _, old) in zip(fresh, expected, strict=True):
         if new != old:
-            _assert_close(msgspec.msgpack.decode(new), msgspec.msgpack.decode(old), key, stamp)
+            a, b = msgspec.msgpack.decode(new), msgspec.msgpack.decode(old)
+            assert a["schema_version"] == m.SCHEMA_VERSION
+            assert m.OLDEST_READ_SCHEMA_VERSION <= b["schema_version"] <= m.SCHEMA_VERSION
+            b["schema_version"] = a["schema_version"]
+            _assert_close(a, b, key, stamp)
 
 
 def _assert_close(a: object, b: object, key: str, stamp: int, path: str = "") -> None:
