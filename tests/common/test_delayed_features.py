@@ -182,3 +182,31 @@ def test_estimates_count_fused_and_gated_features(recording: dict) -> None:
     # about ten images a second, four corners each, in the window of the last second
     assert 28 <= est.features_fused + est.features_gated <= 44
     assert est.features_gated <= f.stats.features_gated
+
+
+def test_camera_random_walks_hold_within_their_window_of_a_fused_set(recording: dict) -> None:
+    # one fusion step in 5 s: the steps below are predictions only, from the same joints (no
+    # motion), so the orientation variance grows by the random walk alone
+    cfg = EkfConfig(sigma_rot_rw_rad=0.1, sigma_rot_rw_camera_rad=0.02, camera_rw_window_s=0.5,
+                    update_rate_hz=0.2)
+    f = run(recording, 0.0, flush=False, config=cfg)
+    last_set = max(s.features.stamp_ns for s in recording["sets"])
+    assert f.config.sigma_rot_rw_rad == 0.1
+    assert f.process_config(last_set + 500 * MS).sigma_rot_rw_rad == 0.02
+    assert f.process_config(last_set + 501 * MS) is f.config
+    st, js = f.state, recording["joints"][-1]
+    assert st is not None and js.stamp_ns - last_set < 400 * MS
+
+    def growth(stamp_ns: int) -> float:
+        """Orientation variance added per second by a predicted step to ``stamp_ns``."""
+        g = run(recording, 0.0, flush=False, config=cfg)
+        g.advance(msgspec.structs.replace(js, stamp_ns=stamp_ns))
+        assert g.state is not None and g.stats.fused == f.stats.fused
+        return float(np.trace(g.state.P[3:6, 3:6]) - np.trace(st.P[3:6, 3:6])) / (
+            (stamp_ns - js.stamp_ns) * 1e-9)
+
+    assert growth(last_set + 400 * MS) == pytest.approx(3 * 0.02**2, rel=1e-6)
+    assert growth(js.stamp_ns + 2000 * MS) == pytest.approx(3 * 0.1**2, rel=1e-6)
+    # None: the joint modes' walks
+    same = EkfConfig(sigma_pos_rw_camera_m=None, sigma_rot_rw_camera_rad=None)
+    assert same.seen_by_camera() == same

@@ -69,6 +69,16 @@ mean NEES was still above 12 on water (13.8 joints, 18.9 joints+torque). The con
 0.5 / 0.7 s that brings every scenario but the pen into 3-12 in both joint modes: 0.7 s (largest
 NEES 13.8 / 18.9 -> 10.7 / 11.8; median position 21.2 / 20.7 -> 19.4 / 19.5 mm, rotation 12.3 /
 11.9 -> 13.5 / 12.2 deg; diverged 10 / 9 -> 6 / 7 of 120 draws of the bottles).
+
+Fifth round (2026-12-23), the same tuning set, 10 draws per run, ``joints+torque+apriltag`` on
+the 12 runs with a tag: its mean NEES was 2.8 / 1.3 / 1.3 / 7.1 (ketchup / brush / water /
+shampoo, median over runs), the orientation std 2-3 deg per axis against errors of 0.2-0.5 deg.
+The object's random walks while a camera sees it (``sigma_*_rw_camera_*``), position / rotation
+per sqrt(s): 8 mm / 0.05 rad NEES 3.3 / 2.0 / 2.5 / 7.2; **8 mm / 0.03 rad** 4.2 / 4.7 / 4.7 /
+7.4; 8 mm / 0.02 rad 5.8 / 12.0 / 13.6 / 7.6; 4 mm / 0.03 rad 6.5 / 4.9 / 7.3 / 8.4. Median
+terminal errors moved by at most 0.5 mm and 0.7 deg between them; 8 mm / 0.03 rad is the
+smallest change that brings every tagged scenario into 3-12. The same walks in every mode
+instead: 8 mm / 0.03 rad puts the joint modes' NEES at 9-20, 4 mm / 0.05 rad at 9-24.
 """
 
 
@@ -115,6 +125,16 @@ class EkfConfig:
     sigma_pos_rw_m: float = 0.008
     sigma_rot_rw_rad: float = 0.1
     sigma_bias_rw_rad: float = math.radians(0.05)  # joint-bias random walk (rad / sqrt(s))
+    # The object's random walks while a camera sees it: for a step stamped at most
+    # camera_rw_window_s after the capture of the last feature set fused. The two above stand
+    # for more than the object's motion: the contact model's errors, which stay while a contact
+    # rests on the same spot (docs/results.md, "Vision issue": with them the AprilTag mode's
+    # rotation std stayed at 2-3 deg against errors of 0.2-0.5 deg, NEES 1.3-2.1). A camera
+    # corrects those errors, so while features come, only the motion is left. None: the
+    # values above. Chosen on the tuning set (module docstring, fifth round).
+    sigma_pos_rw_camera_m: float | None = 0.008
+    sigma_rot_rw_camera_rad: float | None = 0.03
+    camera_rw_window_s: float = 1.0
     # Prediction noise proportional to the predicted motion: std of each pose component grows by
     # this fraction of the predicted displacement of that step (rolling/slipping contacts make the
     # rigid-contact prediction of Eq. 7 wrong in proportion to the motion).
@@ -269,6 +289,13 @@ class EkfConfig:
                                  min_features=self.min_features_per_image,
                                  iterations=self.iterations, eig_floor=self.eig_floor)
 
+    def seen_by_camera(self) -> EkfConfig:
+        """This configuration with the object's random walks of a step a camera informs
+        (``sigma_*_rw_camera_*``; the others where those are None)."""
+        pos, rot = self.sigma_pos_rw_camera_m, self.sigma_rot_rw_camera_rad
+        return self.replace(sigma_pos_rw_m=self.sigma_pos_rw_m if pos is None else pos,
+                            sigma_rot_rw_rad=self.sigma_rot_rw_rad if rot is None else rot)
+
     def replace(self, **changes: Any) -> EkfConfig:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
@@ -359,6 +386,15 @@ PARAMETERS: Mapping[str, ParameterSpec] = {
     "sigma_pos_rw_m": _pos("process_noise", "object position random walk (m/sqrt(s))"),
     "sigma_rot_rw_rad": _pos("process_noise", "object rotation random walk (rad/sqrt(s))"),
     "sigma_bias_rw_rad": _nonneg("process_noise", "joint-bias random walk (rad/sqrt(s))"),
+    "sigma_pos_rw_camera_m": _pos(
+        "process_noise", "object position random walk while a camera sees it (m/sqrt(s)); "
+        "null: sigma_pos_rw_m", optional=True),
+    "sigma_rot_rw_camera_rad": _pos(
+        "process_noise", "object rotation random walk while a camera sees it (rad/sqrt(s)); "
+        "null: sigma_rot_rw_rad", optional=True),
+    "camera_rw_window_s": _nonneg(
+        "process_noise", "a camera sees the object until this long after the capture of the "
+        "last feature set fused (s)"),
     "motion_noise_frac": _nonneg("process_noise",
                                  "prediction std per unit of predicted motion (fraction)"),
     "measurement": ParameterSpec("joints", "contact rows: full (normal + tangents) or normal",

@@ -171,6 +171,7 @@ class _Memory:
     forces: F64 | None
     last_stamp: int | None
     health: HealthMonitor
+    vision_ns: int | None  # capture stamp of the last feature set fused
 
 
 @dataclass(frozen=True, slots=True)
@@ -274,6 +275,10 @@ class GraspEKF:
         self._used: ContactCandidates | None = None
         self._forces: F64 | None = None
         self._last_stamp: int | None = None
+        # The capture stamp of the last feature set fused, and the configuration of the steps
+        # a camera informs (smaller object random walks: EkfConfig.sigma_pos_rw_camera_m).
+        self._vision_ns: int | None = None
+        self._camera_config = self.config.seen_by_camera()
         # Time-ordered, front is the oldest; no entry older than newest - history_s.
         self._history: deque[HistoryEntry] = deque()
         self._seq = 0
@@ -323,12 +328,13 @@ class GraspEKF:
 
     def _snapshot(self) -> _Memory:
         return _Memory(self._state, self._last_fused, self._last_inputs, self._drive, self._used,
-                       self._forces, self._last_stamp, self.health.snapshot())
+                       self._forces, self._last_stamp, self.health.snapshot(), self._vision_ns)
 
     def _restore(self, m: _Memory) -> None:
         self._state, self._last_fused, self._last_inputs = m.state, m.last_fused, m.last_inputs
         self._drive, self._used, self._forces = m.drive, m.used, m.forces
         self._last_stamp, self.health = m.last_stamp, m.health.copy()
+        self._vision_ns = m.vision_ns
 
     # --- stepping ---------------------------------------------------------------------------
 
@@ -484,6 +490,7 @@ class GraspEKF:
         gated = int(np.sum(np.isfinite(res.nis) & ~res.used))
         if res.skipped is None:
             self._state = res.state
+            self._vision_ns = vis.stamp_ns
             self.health.add(self._state.stamp_ns, res.nis_fused, res.rows_fused, 0,
                             contacts=False)
             outcome = FeatureOutcome("fused", int(res.used.sum()), gated)
@@ -546,7 +553,8 @@ class GraspEKF:
             last = self._last_inputs
             assert last is not None
             prior = ekf.predict_between(post, last.q_meas_rad, last.stamp_ns, inputs.q_meas_rad,
-                                        inputs.stamp_ns, drive, cfg)
+                                        inputs.stamp_ns, drive,
+                                        self.process_config(inputs.stamp_ns))
         # Linearised where the contacts were computed: the last posterior, at the new stamp.
         at = post.with_covariance_of(prior)
         scale = self._noise_scale(inputs.stamp_ns, first)
@@ -617,6 +625,16 @@ class GraspEKF:
         # One touching finger does not hold the object (it may slide): no drive then.
         return pressed if len(chains) >= cfg.predict_min_chains else None
 
+    def process_config(self, stamp_ns: int) -> EkfConfig:
+        """The configuration of a prediction to ``stamp_ns``: the camera's random walks when a
+        feature set captured at most ``camera_rw_window_s`` earlier has been fused, else
+        :attr:`config` (:meth:`EkfConfig.seen_by_camera`). A function of the fused inputs, so a
+        rollback re-runs it as on time."""
+        v = self._vision_ns
+        if v is not None and stamp_ns - v <= round(self.config.camera_rw_window_s * 1e9):
+            return self._camera_config
+        return self.config
+
     def _noise_scale(self, stamp_ns: int, first: bool) -> float:
         """Factor on the contact noise of an update at ``stamp_ns``: ``sqrt(period / dt)`` with
         ``dt`` the time since the last update, capped at the period (1 for the first)."""
@@ -634,7 +652,7 @@ class GraspEKF:
         assert post is not None and last is not None
         self._state = ekf.predict_between(post, last.q_meas_rad, last.stamp_ns,
                                           inputs.q_meas_rad, inputs.stamp_ns, self._drive,
-                                          self.config)
+                                          self.process_config(inputs.stamp_ns))
         return _Outcome(inputs.stamp_ns, self._used, self._forces, ["predicted"])
 
     def _pressed(self, cands: ContactCandidates) -> ContactCandidates:
@@ -676,7 +694,8 @@ class GraspEKF:
         fusion step runs (:mod:`graspstate.common.estimation.interim`)."""
         if self._state is None or self._last_inputs is None:
             raise RuntimeError("GraspEKF.extrapolator: no joint state stepped yet")
-        return Extrapolator(mode=self.mode.value, hand=self.hand, config=self.config,
+        return Extrapolator(mode=self.mode.value, hand=self.hand,
+                            config=self.process_config(self._state.stamp_ns),
                             state=self._state, last_inputs=self._last_inputs, drive=self._drive,
                             used=self._used, forces=self._forces, health=self.health.copy(),
                             seq=self._seq, contact_messages=self.contact_messages,
