@@ -88,3 +88,34 @@ def test_eval_bad_file_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str
     assert main(["eval", str(KETCHUP), "--config", str(cfg)]) == 2
     err = capsys.readouterr().err
     assert "estimator.jonts" in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(("text", "named"), [
+    ("features:\n  extracted: {min_matches: 0}\n", "features.extracted.min_matches"),
+    ("features:\n  extracted: {canny_virtual: [30]}\n", "features.extracted.canny_virtual"),
+    ("features:\n  apriltag: {quad_decimat: 2}\n", "features.apriltag.quad_decimat"),
+    ("features:\n  apriltag: {sigma_px: 0}\n", "features.apriltag.sigma_px"),
+    ("features:\n  contours: {}\n", "features.contours"),
+])
+def test_bad_feature_parameters_name_the_key(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                             text: str, named: str) -> None:
+    cfg = _write(tmp_path, text)
+    assert main(["eval", str(KETCHUP), "--config", str(cfg)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and named in err and str(cfg) in err, err
+
+
+def test_feature_parameters_reach_the_vision_service_and_eval(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    cfg = _write(tmp_path, "features:\n  apriltag: {min_quad_area_px: 1.0e9}\n"
+                           "  extracted: {min_matches: 12, canny_virtual: [20, 70]}\n")
+    args = build_service_parser("vision").parse_args(["--config", str(cfg)])
+    assert args.features_config.apriltag.min_quad_area_px == 1e9
+    assert args.features_config.extracted.canny_virtual == (20.0, 70.0)
+    assert args.features_config.extracted.min_matches == 12
+    # eval: no tag is that large, so no AprilTag set is fused; the defaults fuse them
+    run = ["eval", str(KETCHUP), "--modes", "joints+torque+apriltag", "--duration", "2", "--json"]
+    assert main(run) == 0
+    assert json.loads(capsys.readouterr().out)["recordings"][0]["results"][0]["feature_sets"] > 5
+    assert main([*run, "--config", str(cfg)]) == 0
+    assert json.loads(capsys.readouterr().out)["recordings"][0]["results"][0]["feature_sets"] == 0

@@ -158,11 +158,12 @@ def _evaluate(path: Path, modes: tuple[Mode, ...], config: EkfConfig, args: argp
     models = _models(args, path)
     if args.record is None:
         return evaluate_recording(path, modes, config, duration_s=args.duration, models=models,
-                                  vision_latency_ms=args.vision_latency_ms)
+                                  vision_latency_ms=args.vision_latency_ms,
+                                  features=args.features)
     with RecordingWriter(_record_path(args.record, path, several)) as writer:
         return evaluate_recording(
             path, modes, config, duration_s=args.duration, models=models,
-            vision_latency_ms=args.vision_latency_ms,
+            vision_latency_ms=args.vision_latency_ms, features=args.features,
             sink=lambda mode, est: writer.write(estimate_key(mode), est),
             truth_sink=writer.write)
 
@@ -226,7 +227,7 @@ def _run_monte_carlo(args: argparse.Namespace, modes: tuple[Mode, ...],
     try:
         results = monte_carlo(args.recordings, modes, args.monte_carlo, seed=args.mc_seed,
                               config=config, duration_s=args.duration, jobs=args.jobs,
-                              vision_latency_ms=args.vision_latency_ms)
+                              vision_latency_ms=args.vision_latency_ms, features=args.features)
     except (ValueError, OSError) as exc:
         print(f"graspstate eval: {exc}".replace("\n", " "), file=sys.stderr)
         return 2
@@ -279,8 +280,9 @@ def _write_plots(folder: Path, results: list[MonteCarloResult] | list[RecordingR
 def run(args: argparse.Namespace) -> int:
     try:
         modes = parse_modes(args.modes)
-        base = load_config(args.config).estimator if args.config is not None else None
-        config = parse_params(args.param, base)
+        loaded = load_config(args.config) if args.config is not None else None
+        config = parse_params(args.param, None if loaded is None else loaded.estimator)
+        args.features = None if loaded is None else loaded.features
         if args.monte_carlo is not None and (args.hand or args.object):
             raise ValueError("--hand and --object do not go with --monte-carlo yet")
         if args.monte_carlo is not None and args.monte_carlo < 1:

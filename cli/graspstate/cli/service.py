@@ -79,7 +79,8 @@ class _ServiceParser(argparse.ArgumentParser):
             self.add_argument("--config", metavar="FILE", default=None,
                               help="YAML configuration file (graspstate config --dump shows "
                                    "its keys); the command line wins over it")
-            self.set_defaults(_service_run=module.run, estimator_config=None)
+            self.set_defaults(_service_run=module.run, estimator_config=None,
+                              features_config=None)
             argv = list(sys.argv[1:] if args is None else args)
             self._apply_config(config_flag_value(argv), own)
         return super().parse_known_args(args, namespace)
@@ -99,7 +100,7 @@ class _ServiceParser(argparse.ArgumentParser):
                           allowed={k: a for k, a in actions.items() if k in own})
         except ConfigError as exc:  # one line, no usage: the command line was not at fault
             self.exit(2, f"{self.prog}: {exc}\n")
-        self.set_defaults(estimator_config=config.estimator)
+        self.set_defaults(estimator_config=config.estimator, features_config=config.features)
 
 
 def _probe(add: Callable[[argparse.ArgumentParser], None]) -> argparse.ArgumentParser:

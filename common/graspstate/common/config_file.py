@@ -10,6 +10,9 @@ Layout (``graspstate config --dump`` prints it with every default and a line on 
       prediction: {...}
       vision: {sigma_pixel_px: 4.0, ...}         # camera features (pixels)
       stepping: {update_rate_hz: 25.0, ...}
+    features:             # the vision service and graspstate eval: the two feature sources
+      apriltag: {quad_decimate: 1.5, ...}        # graspstate.common.vision.feature_config
+      extracted: {min_matches: 5, ...}
     transport:            # every service: the Zenoh flags of graspstate.common.transport
       connect: [tcp/192.168.1.10:7447]
     services:             # one section per service, keyed by its command-line options
@@ -39,8 +42,17 @@ from typing import Any
 import yaml
 
 from graspstate.common.estimation.config import PARAMETERS, EkfConfig, MeasurementModel
+from graspstate.common.vision.feature_config import (
+    ContourFeatureConfig,
+    FeatureConfigs,
+    TagFeatureConfig,
+)
+from graspstate.common.vision.feature_config import (
+    config_from_mapping as feature_config_from_mapping,
+)
 
-TOP_LEVEL = ("estimator", "transport", "services")
+TOP_LEVEL = ("estimator", "features", "transport", "services")
+FEATURE_SECTIONS = {"apriltag": TagFeatureConfig, "extracted": ContourFeatureConfig}
 
 
 class ConfigError(ValueError):
@@ -53,6 +65,7 @@ class GraspstateConfig:
     of the transport and of each service (validated against their parsers when applied)."""
 
     estimator: EkfConfig = field(default_factory=EkfConfig)
+    features: FeatureConfigs = field(default_factory=FeatureConfigs)
     transport: Mapping[str, Any] = field(default_factory=dict)
     services: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     source: str = "<defaults>"
@@ -86,11 +99,28 @@ def config_from_mapping(data: Any, source: str) -> GraspstateConfig:
     top = _mapping(data, source, "")
     _no_unknown(top, TOP_LEVEL, source, "")
     estimator = estimator_config(top.get("estimator") or {}, source)
+    features = features_config(top.get("features") or {}, source)
     transport = _mapping(top.get("transport") or {}, source, "transport")
     services_raw = _mapping(top.get("services") or {}, source, "services")
     services = {str(k): _mapping(v or {}, source, f"services.{k}")
                 for k, v in services_raw.items()}
-    return GraspstateConfig(estimator, transport, services, source)
+    return GraspstateConfig(estimator, features, transport, services, source)
+
+
+def features_config(data: Any, source: str = "<mapping>") -> FeatureConfigs:
+    """The ``features`` section: ``apriltag`` and ``extracted``, each a mapping of the fields
+    of :mod:`graspstate.common.vision.feature_config`."""
+    top = _mapping(data, source, "features")
+    _no_unknown(top, tuple(FEATURE_SECTIONS), source, "features")
+    made: dict[str, Any] = {}
+    for section, cls in FEATURE_SECTIONS.items():
+        where = f"features.{section}"
+        try:
+            made[section] = feature_config_from_mapping(
+                cls, _mapping(top.get(section) or {}, source, where))
+        except ValueError as exc:
+            raise ConfigError(f"{source}: {where}.{exc}") from None
+    return FeatureConfigs(**made)
 
 
 def estimator_config(data: Any, source: str = "<mapping>") -> EkfConfig:
@@ -232,6 +262,12 @@ def dump(config: GraspstateConfig, transport_parser: argparse.ArgumentParser,
             spec = PARAMETERS[name]
             lines.append(_line(4, name, getattr(config.estimator, name),
                                f"{spec.doc}; {spec.range_text()}"))
+    lines.append("features:  # the vision service and graspstate eval")
+    for section in FEATURE_SECTIONS:
+        lines.append(f"  {section}:")
+        values = getattr(config.features, section)
+        for f in dataclasses.fields(values):
+            lines.append(_line(4, f.name, getattr(values, f.name), ""))
     lines.append("transport:  # every service")
     lines += _parser_lines(transport_parser, config.transport, 2, config.source, "transport")
     lines.append("services:")

@@ -48,6 +48,7 @@ from graspstate.common.messages import GraspEstimate, GroundTruth, JointState, P
 from graspstate.common.models.hand import HandModel, resolve_hand_urdf
 from graspstate.common.models.objects import ObjectModel
 from graspstate.common.recording import RecordingError, RecordingReader
+from graspstate.common.vision.feature_config import FeatureConfigs
 from graspstate.common.vision.pnp import PnpBaseline
 
 F64 = NDArray[np.float64]
@@ -294,7 +295,8 @@ class _FeatureFeed:
 
 
 def _feeds(path: Path, hand: HandModel, obj: ObjectModel, modes: Sequence[Mode],
-           latency_ms: float | None, end_ns: int | None) -> tuple[_FeatureFeed, _FeatureFeed, Any]:
+           latency_ms: float | None, end_ns: int | None,
+           features: FeatureConfigs) -> tuple[_FeatureFeed, _FeatureFeed, Any]:
     """AprilTag sets, images for extracted features (with their source, or None), by arrival."""
     sources = {s for m in modes for s in m.feature_sources}
     if latency_ms is not None and latency_ms < 0:
@@ -304,7 +306,8 @@ def _feeds(path: Path, hand: HandModel, obj: ObjectModel, modes: Sequence[Mode],
         from graspstate.common.vision.recorded_features import cached_tag_feature_sets
 
         ms = DEFAULT_VISION_LATENCY_MS if latency_ms is None else latency_ms
-        tags = _FeatureFeed(cached_tag_feature_sets(path, obj, round(ms * 1e6), end_ns).sets)
+        tags = _FeatureFeed(cached_tag_feature_sets(path, obj, round(ms * 1e6), end_ns,
+                                                    features.apriltag).sets)
     if "extracted" in sources:
         from graspstate.common.vision.recorded_features import (
             ContourFeatureSource,
@@ -313,7 +316,7 @@ def _feeds(path: Path, hand: HandModel, obj: ObjectModel, modes: Sequence[Mode],
 
         ms = DEFAULT_FEATURE_LATENCY_MS if latency_ms is None else latency_ms
         images = _FeatureFeed(recorded_images(path, round(ms * 1e6), end_ns))
-        extractor = ContourFeatureSource(hand, obj)
+        extractor = ContourFeatureSource(hand, obj, features.extracted)
     return tags, images, extractor
 
 
@@ -323,7 +326,8 @@ def evaluate_recording(path: Path | str, modes: Sequence[Mode] = DEFAULT_MODES,
                        truth_sink: Callable[[str, GroundTruth], None] | None = None,
                        models: tuple[HandModel, ObjectModel] | None = None,
                        X_PO_init: F64 | None = None,
-                       vision_latency_ms: float | None = None) -> RecordingResult:
+                       vision_latency_ms: float | None = None,
+                       features: FeatureConfigs | None = None) -> RecordingResult:
     """Run every mode over ``path`` and score it: up to ``end_ns``, or over the first
     ``duration_s`` seconds of joint states, if given. ``X_PO_init`` (4, 4) replaces the
     recording's initial estimate (its standard deviations stay), e.g. for a Monte Carlo draw.
@@ -333,7 +337,8 @@ def evaluate_recording(path: Path | str, modes: Sequence[Mode] = DEFAULT_MODES,
     get the feature sets of the recording's images, each handed over ``vision_latency_ms`` after
     its capture (default: :data:`DEFAULT_VISION_LATENCY_MS` for AprilTag sets,
     :data:`DEFAULT_FEATURE_LATENCY_MS` for extracted ones;
-    :mod:`graspstate.common.vision.recorded_features`). Raises
+    :mod:`graspstate.common.vision.recorded_features`), made with ``features`` (default: the
+    sources' own parameters, :mod:`graspstate.common.vision.feature_config`). Raises
     :class:`~graspstate.common.recording.RecordingError` for unreadable or incomplete recordings.
     """
     path = Path(path)
@@ -360,7 +365,8 @@ def evaluate_recording(path: Path | str, modes: Sequence[Mode] = DEFAULT_MODES,
     wall = dict.fromkeys(modes, 0.0)
     truth = Track()
     first_js = last_js = None
-    tag_feed, image_feed, extractor = _feeds(path, hand, obj, modes, vision_latency_ms, end_ns)
+    tag_feed, image_feed, extractor = _feeds(path, hand, obj, modes, vision_latency_ms, end_ns,
+                                             features or FeatureConfigs())
     for rec in reader.messages(keys=[js_key, gt_key], end_ns=end_ns):
         msg = rec.message
         if isinstance(msg, GroundTruth):

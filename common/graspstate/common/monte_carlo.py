@@ -55,6 +55,7 @@ from graspstate.common.evaluation import (
 from graspstate.common.messages import SceneInit
 from graspstate.common.progress import Progress
 from graspstate.common.recording import read_scene_init
+from graspstate.common.vision.feature_config import FeatureConfigs
 
 F64 = NDArray[np.float64]
 F32 = NDArray[np.float32]
@@ -220,19 +221,21 @@ class MonteCarloResult:
 
 
 def _one_run(path: Path, modes: tuple[Mode, ...], config: EkfConfig | None,
-             duration_s: float | None, X_PO_init: F64,
-             vision_latency_ms: float | None) -> RecordingResult:
+             duration_s: float | None, X_PO_init: F64, vision_latency_ms: float | None,
+             features: FeatureConfigs | None) -> RecordingResult:
     return evaluate_recording(path, modes, config, duration_s=duration_s, X_PO_init=X_PO_init,
-                              vision_latency_ms=vision_latency_ms)
+                              vision_latency_ms=vision_latency_ms, features=features)
 
 
 def monte_carlo(paths: Sequence[Path], modes: tuple[Mode, ...], n: int, *, seed: int = 0,
                 config: EkfConfig | None = None, duration_s: float | None = None,
                 jobs: int | None = None, progress: bool = True,
-                vision_latency_ms: float | None = None) -> list[MonteCarloResult]:
+                vision_latency_ms: float | None = None,
+                features: FeatureConfigs | None = None) -> list[MonteCarloResult]:
     """``n`` draws per recording through every mode, on ``jobs`` processes (default: one per
     core); one :class:`MonteCarloResult` per recording, in the order given. ``progress``: show
-    the runs done on stderr (:mod:`graspstate.common.progress`)."""
+    the runs done on stderr (:mod:`graspstate.common.progress`); ``features``: the feature
+    sources' parameters (default: theirs)."""
     if n < 1:
         raise ValueError(f"the number of Monte Carlo runs is {n}, expected >= 1")
     draws = {Path(p): draw_initial_poses(read_scene_init(Path(p)), n, seed) for p in paths}
@@ -242,12 +245,13 @@ def monte_carlo(paths: Sequence[Path], modes: tuple[Mode, ...], n: int, *, seed:
         if workers == 1:
             results = []
             for p, X in tasks:
-                results.append(_one_run(p, modes, config, duration_s, X, vision_latency_ms))
+                results.append(_one_run(p, modes, config, duration_s, X, vision_latency_ms,
+                                        features))
                 bar.advance(detail=p.name)
         else:
             with ProcessPoolExecutor(workers) as pool:
                 futures = {pool.submit(_one_run, p, modes, config, duration_s, X,
-                                       vision_latency_ms): p for p, X in tasks}
+                                       vision_latency_ms, features): p for p, X in tasks}
                 for done in as_completed(futures):
                     bar.advance(detail=futures[done].name)
                 results = [f.result() for f in futures]  # in submission order

@@ -34,33 +34,11 @@ from numpy.typing import NDArray
 
 from graspstate.common import frames as fr
 from graspstate.common.vision.camera import PinholeCamera
+from graspstate.common.vision.feature_config import ContourFeatureConfig
 from graspstate.common.vision.render import RenderedView
 
 F64 = NDArray[np.float64]
 U8 = NDArray[np.uint8]
-
-
-@dataclass(frozen=True, slots=True)
-class ContourFeatureConfig:
-    """Parameters of the five steps (module docstring); pixels are of the full image."""
-
-    blur_sigma_px: float = 1.2
-    canny_virtual: tuple[float, float] = (30.0, 90.0)
-    max_corners: int = 60
-    harris_quality: float = 0.02
-    min_corner_distance_px: float = 8.0
-    corner_object_px: int = 2
-    corner_hand_px: int = 5
-    piece_radius_px: int = 9
-    search_radius_px: int = 20
-    orientation_bins: int = 16
-    chamfer_cap_px: float = 4.0
-    max_chamfer_px: float = 1.0  # the piece's mean distance to real edges at its match
-    min_chamfer_margin_px: float = 0.5  # and how much worse the best offset 3 px away is
-    corner_tolerance_px: float | None = None  # a real Harris corner this near the match
-    ransac_px: float = 2.5
-    min_matches: int = 5
-    sigma_px: float = 2.0  # the pixel std the features are published with (matching noise)
 
 
 @dataclass(slots=True)

@@ -107,19 +107,21 @@ def tag_feature_sets(path: Path | str, obj: ObjectModel, latency_ns: int, *,
     return out
 
 
-_CACHE: dict[tuple[str, str, int, int | None], FeatureExtraction] = {}
+_CACHE: dict[tuple[str, str, int, int | None, TagFeatureConfig], FeatureExtraction] = {}
 
 
 def cached_tag_feature_sets(path: Path | str, obj: ObjectModel, latency_ns: int,
-                            end_ns: int | None = None) -> FeatureExtraction:
-    """:func:`tag_feature_sets` with the default config, kept per process for the last few
-    recordings (a Monte Carlo evaluates the same recording many times; detection is the
-    expensive part, the same for every draw)."""
-    key = (str(Path(path).resolve()), str(obj.directory), latency_ns, end_ns)
+                            end_ns: int | None = None,
+                            config: TagFeatureConfig | None = None) -> FeatureExtraction:
+    """:func:`tag_feature_sets`, kept per process for the last few recordings and configs (a
+    Monte Carlo evaluates the same recording many times; detection is the expensive part, the
+    same for every draw)."""
+    config = config or TagFeatureConfig()
+    key = (str(Path(path).resolve()), str(obj.directory), latency_ns, end_ns, config)
     if key not in _CACHE:
         while len(_CACHE) >= 4:
             _CACHE.pop(next(iter(_CACHE)))
-        _CACHE[key] = tag_feature_sets(path, obj, latency_ns, end_ns=end_ns)
+        _CACHE[key] = tag_feature_sets(path, obj, latency_ns, end_ns=end_ns, config=config)
     return _CACHE[key]
 
 

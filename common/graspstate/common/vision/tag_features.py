@@ -22,23 +22,11 @@ from numpy.typing import NDArray
 from graspstate.common.messages import FeatureSet, Image
 from graspstate.common.models.objects import ObjectModel
 from graspstate.common.vision.apriltag import AprilTagDetector, TagDetection
+from graspstate.common.vision.feature_config import TagFeatureConfig
 from graspstate.common.vision.pixels import image_pixels
 
 F64 = NDArray[np.float64]
-
-
-@dataclass(frozen=True)
-class TagFeatureConfig:
-    """Which detections become features (see the module docstring)."""
-
-    max_hamming: int = 0  # corrected bit errors accepted: 0 leaves no room for a wrong id
-    # Quads searched on the image decimated by this (corners refined at full resolution): 1.5
-    # halves the time of 1 on the shipped images (7-8 ms against 15-17 ms median) with the same
-    # detections but 7 of 402 of the water bottle's small cap tag, corners within 0.1 px.
-    quad_decimate: float = 1.5
-    min_margin: float = 20.0  # libapriltag decision margin (intensity units)
-    min_quad_area_px: float = 100.0  # smallest quad area in the image (px^2)
-    sigma_px: float = 1.0  # pixel noise the features are published with (px)
+DEFAULT_CONFIG = TagFeatureConfig()  # frozen: safe as a shared default
 
 
 @dataclass(frozen=True)
@@ -65,7 +53,7 @@ def _quad_area(corners_px: F64) -> float:
 
 
 def features_from_detections(detections: list[TagDetection], obj: ObjectModel,
-                             config: TagFeatureConfig = TagFeatureConfig()) -> TagFeatures:
+                             config: TagFeatureConfig = DEFAULT_CONFIG) -> TagFeatures:
     """Match detections to the object's tags (module docstring); unknown ids are skipped."""
     known = {(t.family, t.tag_id): t for t in obj.tags}
     pixels, points, ids = [], [], []
@@ -88,7 +76,7 @@ def features_from_detections(detections: list[TagDetection], obj: ObjectModel,
 class TagFeatureExtractor:
     """Image -> AprilTag features for one object (one detector per family the object uses)."""
 
-    def __init__(self, obj: ObjectModel, config: TagFeatureConfig = TagFeatureConfig()) -> None:
+    def __init__(self, obj: ObjectModel, config: TagFeatureConfig = DEFAULT_CONFIG) -> None:
         self.obj = obj
         self.config = config
         families = sorted({t.family for t in obj.tags})

@@ -29,6 +29,7 @@ from graspstate.common.messages import CameraInfo, FeatureSet, Image, SceneInit
 from graspstate.common.models.registry import hand_named, object_named
 from graspstate.common.vision.camera import PinholeCamera
 from graspstate.common.vision.camera_infos import CameraInfos
+from graspstate.common.vision.feature_config import ContourFeatureConfig
 from graspstate.common.vision.pixels import image_pixels
 from graspstate.common.vision.recorded_features import ContourFeatureSource, TimedImage
 from graspstate.common.vision.tag_features import TagFeatureConfig, TagFeatureExtractor
@@ -62,11 +63,13 @@ class VisionCore:
     """Features of ``sources``; ``view`` is needed for ``extracted``."""
 
     def __init__(self, sources: tuple[str, ...], view: ViewFn | None = None,
-                 tag_config: TagFeatureConfig | None = None, history_s: float = 2.0) -> None:
+                 tag_config: TagFeatureConfig | None = None, history_s: float = 2.0,
+                 contour_config: ContourFeatureConfig | None = None) -> None:
         if "extracted" in sources and view is None:
             raise ValueError("extracted features need the estimate's view (a view function)")
         self.sources, self._view = sources, view
         self.tag_config = tag_config or TagFeatureConfig()
+        self.contour_config = contour_config or ContourFeatureConfig()
         self.history_s = history_s
         self.scene: SceneInit | None = None
         self._tags: TagFeatureExtractor | None = None
@@ -98,7 +101,7 @@ class VisionCore:
         if "apriltag" in self.sources:
             self._tags = TagFeatureExtractor(obj, self.tag_config)
         if hand is not None:
-            self._contours = ContourFeatureSource(hand, obj)
+            self._contours = ContourFeatureSource(hand, obj, self.contour_config)
         self.scene = scene
         self._infos.keep_since(scene.stamp_ns)  # an info may have overtaken its SceneInit
         self._waiting = deque(((c, im) for c, im in self._waiting

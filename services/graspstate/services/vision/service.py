@@ -10,7 +10,8 @@ the image's capture time; fusion fuses them there, however late they arrive.
 Images are handled in arrival order; when more than ``--max-queue`` wait (extraction slower than
 the camera), the oldest are dropped and counted (``rejected: stale``), so a live pipeline keeps
 up. A paced replay never lets the queue grow that far. Status, progress and liveliness as every
-pipeline service (:mod:`graspstate.services.shell`).
+pipeline service (:mod:`graspstate.services.shell`). The sources' parameters come from the
+``features`` section of ``--config FILE`` (:mod:`graspstate.common.vision.feature_config`).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import numpy as np
 
 from graspstate.common import messages
 from graspstate.common.log import get_logger
+from graspstate.common.vision.feature_config import FeatureConfigs
 from graspstate.services.shell import (
     ServiceShell,
     ShellError,
@@ -75,7 +77,9 @@ def _serve(args: argparse.Namespace, shell: ServiceShell, sources: tuple[str, ..
             return np.asarray(got.X_PO).reshape(4, 4), np.asarray(got.q_rad)
         return None
 
-    core = VisionCore(sources, view if "extracted" in sources else None)
+    feats: FeatureConfigs = args.features_config or FeatureConfigs()
+    core = VisionCore(sources, view if "extracted" in sources else None,
+                      tag_config=feats.apriltag, contour_config=feats.extracted)
     image_key = shell.key(args.input_image)
     info_key, scene_key = shell.key(args.input_camera_info), shell.key(args.input_scene)
     features = shell.publisher(args.output_features, block=True)
