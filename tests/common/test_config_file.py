@@ -110,15 +110,23 @@ def test_config_flag_is_found_before_parsing() -> None:
 
 def test_dump_lists_every_key_and_reads_back_as_the_same_config(tmp_path: Path) -> None:
     cfg = load_config(write(tmp_path, "estimator: {joints: {sigma_contact_m: 0.004}}\n"
+                                      "features: {extracted: {canny_virtual: [25, 75]}}\n"
                                       "services: {recorder: {compression: lz4}}\n"))
     text = dump(cfg, config_cli.transport_parser(), config_cli.service_parsers())
     for name, spec in PARAMETERS.items():
         line = next(s for s in text.splitlines() if s.strip().startswith(f"{name}:"))
         assert spec.doc in line
+    from graspstate.common.vision.feature_config import DOCS, FeatureConfigs
+
+    for section, values in dataclasses.asdict(FeatureConfigs()).items():
+        assert set(DOCS[section]) == set(values)  # a line for every field, none for others
+        for name in values:
+            assert f"{name}: " in text and DOCS[section][name] in text
     assert "sigma_contact_m: 0.004" in text
     assert "compression: lz4" in text
     again = load_config(write(tmp_path, text))
     assert again.estimator == cfg.estimator
+    assert again.features == cfg.features and again.features.extracted.canny_virtual == (25, 75)
     assert again.services["recorder"]["compression"] == "lz4"
     assert yaml.safe_load(text)["transport"]["namespace"] == "graspstate"
 

@@ -42,6 +42,7 @@ from typing import Any
 import yaml
 
 from graspstate.common.estimation.config import PARAMETERS, EkfConfig, MeasurementModel
+from graspstate.common.vision.feature_config import DOCS as FEATURE_DOCS
 from graspstate.common.vision.feature_config import (
     ContourFeatureConfig,
     FeatureConfigs,
@@ -267,7 +268,7 @@ def dump(config: GraspstateConfig, transport_parser: argparse.ArgumentParser,
         lines.append(f"  {section}:")
         values = getattr(config.features, section)
         for f in dataclasses.fields(values):
-            lines.append(_line(4, f.name, getattr(values, f.name), ""))
+            lines.append(_line(4, f.name, getattr(values, f.name), FEATURE_DOCS[section][f.name]))
     lines.append("transport:  # every service")
     lines += _parser_lines(transport_parser, config.transport, 2, config.source, "transport")
     lines.append("services:")

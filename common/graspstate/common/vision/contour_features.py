@@ -9,13 +9,13 @@ Five steps, per image:
    pixels within ``corner_object_px``, no hand pixel within ``corner_hand_px``: a hand/object
    boundary is not a point of the object);
 4. the contour piece around each virtual corner (its edge pixels within ``piece_radius_px``, with
-   their orientation, mod pi since the contrast may flip) is found in the real edge image by a
-   generalized Hough transform (translation only, Ballard's R-table with orientation bins):
-   every pair of a piece pixel and a real edge pixel of the same orientation votes for their
-   offset, within ``search_radius_px``. A match is kept when its peak holds ``min_vote_share``
-   of the piece's pixels, stands ``min_peak_ratio`` above the best offset more than 2 px away
-   (a straight edge matches all along itself: no corner there) and lands within
-   ``corner_tolerance_px`` of a real Harris corner;
+   their orientation in ``orientation_bins``, mod pi since the contrast may flip) is placed in
+   the real edge image by an oriented chamfer score, a soft form of the translation-only
+   generalized Hough vote: over the offsets within ``search_radius_px``, the mean distance of
+   its pixels to real edges of their own orientation (capped at ``chamfer_cap_px``). A match is
+   kept when its score is at most ``max_chamfer_px``, the best offset more than 3 px away scores
+   ``min_chamfer_margin_px`` worse (a straight edge matches all along itself: no corner there)
+   and, if ``corner_tolerance_px`` is set, it lands that near a real Harris corner;
 5. RANSAC over the matches (a 2-D similarity from virtual to real pixels, ``ransac_px``): what
    a small pose error does to a small object's image; the outliers are wrong matches.
 

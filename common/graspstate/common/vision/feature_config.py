@@ -64,6 +64,37 @@ class FeatureConfigs:
     extracted: ContourFeatureConfig = field(default_factory=ContourFeatureConfig)
 
 
+# One line per field, for ``graspstate config --dump`` (a test checks it covers every field).
+DOCS: Mapping[str, Mapping[str, str]] = {
+    "apriltag": {
+        "max_hamming": "bit errors a detection may have corrected",
+        "quad_decimate": "quads searched on the image decimated by this (>= 1)",
+        "min_margin": "smallest libapriltag decision margin (intensity units)",
+        "min_quad_area_px": "smallest tag quad area in the image (px^2)",
+        "sigma_px": "pixel std the features are published with (px)",
+    },
+    "extracted": {
+        "blur_sigma_px": "Gaussian blur of the real image before Canny (px)",
+        "canny_virtual": "Canny thresholds of the virtual image (the real one's are its own)",
+        "max_corners": "most Harris corners per edge image",
+        "harris_quality": "Harris corner quality, a share of the strongest",
+        "min_corner_distance_px": "smallest distance between two corners (px)",
+        "corner_object_px": "a virtual corner has object pixels this near (px)",
+        "corner_hand_px": "and no hand pixel this near (px)",
+        "piece_radius_px": "half-size of the contour piece around a corner (px)",
+        "search_radius_px": "farthest offset a piece is searched at (px)",
+        "orientation_bins": "edge orientation bins (mod pi)",
+        "chamfer_cap_px": "cap on the distance to a real edge in the chamfer score (px)",
+        "max_chamfer_px": "largest mean distance of a piece to real edges at its match (px)",
+        "min_chamfer_margin_px": "how much worse the best offset 3 px away must score (px)",
+        "corner_tolerance_px": "a match lands this near a real Harris corner (px); null: "
+                               "no such test",
+        "ransac_px": "RANSAC inlier distance of the 2-D similarity (px)",
+        "min_matches": "fewest inliers for an image to give features",
+        "sigma_px": "pixel std the features are published with (px)",
+    },
+}
+
 # Fields whose smallest allowed value is not 0 (counts of things that must exist).
 MINIMUM: Mapping[str, float] = {"max_corners": 1, "orientation_bins": 1, "min_matches": 1,
                                 "piece_radius_px": 1, "search_radius_px": 1, "quad_decimate": 1}
