@@ -42,18 +42,12 @@ from typing import Any
 import yaml
 
 from graspstate.common.estimation.config import PARAMETERS, EkfConfig, MeasurementModel
-from graspstate.common.vision.feature_config import DOCS as FEATURE_DOCS
-from graspstate.common.vision.feature_config import (
-    ContourFeatureConfig,
-    FeatureConfigs,
-    TagFeatureConfig,
-)
-from graspstate.common.vision.feature_config import (
-    config_from_mapping as feature_config_from_mapping,
-)
+from graspstate.common.vision import feature_config
+from graspstate.common.vision.feature_config import FeatureConfigs
 
 TOP_LEVEL = ("estimator", "features", "transport", "services")
-FEATURE_SECTIONS = {"apriltag": TagFeatureConfig, "extracted": ContourFeatureConfig}
+FEATURE_SECTIONS = {"apriltag": feature_config.TagFeatureConfig,
+                    "extracted": feature_config.ContourFeatureConfig}
 
 
 class ConfigError(ValueError):
@@ -117,7 +111,7 @@ def features_config(data: Any, source: str = "<mapping>") -> FeatureConfigs:
     for section, cls in FEATURE_SECTIONS.items():
         where = f"features.{section}"
         try:
-            made[section] = feature_config_from_mapping(
+            made[section] = feature_config.config_from_mapping(
                 cls, _mapping(top.get(section) or {}, source, where))
         except ValueError as exc:
             raise ConfigError(f"{source}: {where}.{exc}") from None
@@ -266,9 +260,9 @@ def dump(config: GraspstateConfig, transport_parser: argparse.ArgumentParser,
     lines.append("features:  # the vision service and graspstate eval")
     for section in FEATURE_SECTIONS:
         lines.append(f"  {section}:")
-        values = getattr(config.features, section)
+        values, docs = getattr(config.features, section), feature_config.DOCS[section]
         for f in dataclasses.fields(values):
-            lines.append(_line(4, f.name, getattr(values, f.name), FEATURE_DOCS[section][f.name]))
+            lines.append(_line(4, f.name, getattr(values, f.name), docs[f.name]))
     lines.append("transport:  # every service")
     lines += _parser_lines(transport_parser, config.transport, 2, config.source, "transport")
     lines.append("services:")

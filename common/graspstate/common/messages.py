@@ -93,13 +93,11 @@ class Message(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
 
     def __post_init__(self) -> None:
         v = self.schema_version
-        if (isinstance(v, bool) or not isinstance(v, int)
-                or not OLDEST_READ_SCHEMA_VERSION <= v <= SCHEMA_VERSION):
-            raise ValueError(
-                f"field `schema_version` is {v!r}, this build reads "
-                f"{OLDEST_READ_SCHEMA_VERSION} to {SCHEMA_VERSION}"
-                + (" (the sender runs a newer build)" if isinstance(v, int)
-                   and not isinstance(v, bool) and v > SCHEMA_VERSION else ""))
+        number = isinstance(v, int) and not isinstance(v, bool)
+        if not (number and OLDEST_READ_SCHEMA_VERSION <= v <= SCHEMA_VERSION):
+            newer = " (the sender runs a newer build)" if number and v > SCHEMA_VERSION else ""
+            raise ValueError(f"field `schema_version` is {v!r}, this build reads "
+                             f"{OLDEST_READ_SCHEMA_VERSION} to {SCHEMA_VERSION}{newer}")
         # stamp_ns must fit MCAP's uint64 log time; int64 keeps it safe for numpy as well.
         _int("stamp_ns", self.stamp_ns)
         if self.stamp_ns >= 1 << 63:
