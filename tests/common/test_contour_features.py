@@ -125,3 +125,87 @@ def test_see_through_body_gives_no_features() -> None:
     for x in found.points_O:
         closest, _ = closest_on_triangles(x, tris)
         assert np.linalg.norm(closest - x) < 2e-3
+
+
+def _rectangles(shape: tuple[int, int], rects: list[tuple[int, int, int, int]], level: int,
+                background: int) -> np.ndarray:
+    import cv2
+
+    img = np.full(shape, background, dtype=np.uint8)
+    for x0, y0, x1, y1 in rects:
+        cv2.rectangle(img, (x0, y0), (x1, y1), level, thickness=-1)
+    return img
+
+
+def test_pieces_placed_near_the_shared_translation() -> None:
+    """Two rectangles (eight corners) seen shifted by (6, -4) px; one corner's vertex is worn
+    away in the real image and a clean copy of it (a decoy) stands 10 px off. On its own that
+    piece prefers the decoy and RANSAC then drops it; placed near the translation all pieces
+    vote for, it is matched where it belongs, with the other seven."""
+    import cv2
+
+    from graspstate.common.vision.contour_features import ExtractedFeatures
+    from graspstate.common.vision.feature_config import ContourFeatureConfig
+    from graspstate.common.vision.render import RenderedView
+
+    h, w = 240, 320
+    rects = [(80, 70, 140, 120), (180, 110, 240, 170)]
+    virtual = _rectangles((h, w), rects, 180, 0)
+    shift = np.array([6, -4])
+    moved = [(x0 + 6, y0 - 4, x1 + 6, y1 - 4) for x0, y0, x1, y1 in rects]
+    real = _rectangles((h, w), moved, 170, 60)
+    worn = (140 + 6, 120 - 4)  # the first rectangle's bottom-right corner, in the real image
+    cv2.circle(real, worn, 4, 60, thickness=-1)
+    decoy = (worn[0] + 10, worn[1] + 10)
+    cv2.rectangle(real, (decoy[0] - 12, decoy[1] - 12), decoy, 170, thickness=-1)
+    mask = virtual > 0
+    view = RenderedView(virtual, np.where(mask, 0.5, np.inf), mask, np.zeros_like(mask))
+    cam = PinholeCamera("test", np.array([[300.0, 0, w / 2], [0, 300.0, h / 2], [0, 0, 1]]),
+                        np.eye(4), w, h)
+    alone = ContourFeatureConfig(min_chamfer_margin_px=0.01)
+    voted = ContourFeatureConfig(min_chamfer_margin_px=0.01, vote_window_px=5.0)
+    found_alone = extract_features(real, view, cam, np.eye(4), alone)
+    found_voted = extract_features(real, view, cam, np.eye(4), voted)
+
+    def at_worn(found: ExtractedFeatures) -> bool:
+        return bool(np.any(np.linalg.norm(found.virtual_px - (140, 120), axis=1) < 3))
+
+    assert len(found_voted) == 8, found_voted.counts
+    np.testing.assert_allclose(found_voted.pixels_px - found_voted.virtual_px,
+                               np.tile(shift, (8, 1)), atol=1.5)
+    assert at_worn(found_voted) and not at_worn(found_alone), (found_alone.counts,
+                                                                found_alone.virtual_px)
+
+
+def test_surface_slant_of_a_cylinder_and_a_tilted_plane() -> None:
+    """``surface_slant`` from a depth map: ~1 where a cylinder faces the camera, near 0 at its
+    occluding rim, cos 45 deg on a plane turned 45 deg about the image's vertical."""
+    from graspstate.common.vision.contour_features import surface_slant
+    from graspstate.common.vision.render import RenderedView
+
+    h, w, f = 120, 160, 300.0
+    K = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1]])
+    Kinv = np.linalg.inv(K)
+    a = (np.arange(w) - w / 2) / f  # x_C / z_C of each column
+    # cylinder of radius 3 cm, axis along the image's y, 0.5 m away: (a z)^2 + (z - 0.5)^2 = R^2
+    A, B, C = a**2 + 1.0, -1.0, 0.25 - 0.03**2
+    disc = B**2 - 4 * A * C
+    z_col = np.where(disc >= 0, (-B - np.sqrt(np.maximum(disc, 0))) / (2 * A), np.inf)
+    depth = np.tile(z_col, (h, 1))
+    mask = np.isfinite(depth)
+    cyl = RenderedView(np.zeros((h, w), np.uint8), depth, mask, np.zeros_like(mask))
+    cols = np.flatnonzero(mask[0])
+
+    def slant(view: RenderedView, u: int, v: int = h // 2) -> float:
+        return surface_slant(view, Kinv, u, v, Kinv @ np.array([u, v, 1.0]))
+
+    assert slant(cyl, w // 2) > 0.98
+    assert slant(cyl, int(cols[-1])) < 0.35 and slant(cyl, int(cols[0])) < 0.35
+    # a plane through (0, 0, 0.5) with normal (sin 45, 0, -cos 45): z = 0.5 / (1 - a)
+    plane_z = np.tile(0.5 / (1.0 - a), (h, 1))
+    plane = RenderedView(np.zeros((h, w), np.uint8), plane_z, np.ones((h, w), bool),
+                         np.zeros((h, w), bool))
+    u = w // 2
+    ray = Kinv @ np.array([u, h // 2, 1.0])
+    n = np.array([np.sin(np.pi / 4), 0.0, -np.cos(np.pi / 4)])
+    assert slant(plane, u) == pytest.approx(abs(n @ ray) / np.linalg.norm(ray), abs=1e-6)

@@ -9,13 +9,17 @@ Five steps, per image:
    pixels within ``corner_object_px``, no hand pixel within ``corner_hand_px``: a hand/object
    boundary is not a point of the object);
 4. the contour piece around each virtual corner (its edge pixels within ``piece_radius_px``, with
-   their orientation in ``orientation_bins``, mod pi since the contrast may flip) is placed in
-   the real edge image by an oriented chamfer score, a soft form of the translation-only
-   generalized Hough vote: over the offsets within ``search_radius_px``, the mean distance of
-   its pixels to real edges of their own orientation (capped at ``chamfer_cap_px``). A match is
-   kept when its score is at most ``max_chamfer_px``, the best offset more than 3 px away scores
-   ``min_chamfer_margin_px`` worse (a straight edge matches all along itself: no corner there)
-   and, if ``corner_tolerance_px`` is set, it lands that near a real Harris corner;
+   their orientation in ``orientation_bins``, mod pi since the contrast may flip) is scored
+   against the real edge image at every offset within ``search_radius_px`` by an oriented
+   chamfer score (the mean distance of its pixels to real edges of their own orientation,
+   capped at ``chamfer_cap_px``: a soft form of the translation-only generalized Hough vote).
+   With ``vote_window_px`` set, the pieces' scores are summed into one vote for the translation
+   they share (what a small pose error does to a small object's image) and each piece is
+   placed at its best offset within ``vote_window_px`` of it: a piece whose own best is a
+   look-alike elsewhere (print, clutter) is placed where the others say. A match is kept when
+   its score is at most ``max_chamfer_px``, the best offset more than 3 px away (in the same
+   region) scores ``min_chamfer_margin_px`` worse (a straight edge matches all along itself: no
+   corner there) and, if ``corner_tolerance_px`` is set, it lands that near a real Harris corner;
 5. RANSAC over the matches (a 2-D similarity from virtual to real pixels, ``ransac_px``): what
    a small pose error does to a small object's image; the outliers are wrong matches.
 
@@ -107,23 +111,36 @@ def orientation_distance_maps(edges: U8, theta: F64, n_bins: int, cap_px: float,
     return out
 
 
-def match_offset(piece: NDArray[np.int64], piece_bins: NDArray[np.int64],
-                 dist: NDArray[np.float32], radius: int) -> tuple[F64, float, float]:
-    """Where a contour piece sits in the real image: the offset (2,) px within ``radius`` that
-    minimises the mean distance of its pixels (k, 2) (x, y) to real edges of their own
-    orientation (an oriented chamfer score: a soft form of the translation-only Hough vote,
-    each piece pixel voting once per offset); its score (px) and the best score more than
-    3 px from it (a straight piece scores alike all along itself)."""
+def chamfer_scores(piece: NDArray[np.int64], piece_bins: NDArray[np.int64],
+                   dist: NDArray[np.float32], radius: int) -> F64:
+    """The oriented chamfer score (px) of a contour piece's pixels (k, 2) (x, y) at every
+    offset within ``radius``: (2 radius + 1, 2 radius + 1), row = y offset + radius, column =
+    x offset + radius; the mean distance of its pixels to real edges of their own orientation (a
+    soft form of the translation-only Hough vote, each piece pixel voting once per offset)."""
     size = 2 * radius + 1
     acc = np.zeros((size, size))
     for (x, y), b in zip(piece, piece_bins, strict=True):
         acc += dist[b, y - radius: y + radius + 1, x - radius: x + radius + 1]
-    acc /= len(piece)
-    best = np.unravel_index(int(np.argmin(acc)), acc.shape)
+    return acc / len(piece)
+
+
+def best_offset(acc: F64, centre: tuple[int, int] | None = None, window_px: float = 0.0,
+                ) -> tuple[F64, float, float]:
+    """The offset (2,) px (x, y) of the lowest score in ``acc`` (:func:`chamfer_scores`), only
+    within ``window_px`` of the cell ``centre`` (row, column) if given; its score (px) and the
+    best score more than 3 px from it in the same region (a straight piece scores alike all
+    along itself). Sub-pixel: the vertex of a parabola through the minimum and its neighbours,
+    per axis."""
+    size = acc.shape[0]
+    radius = size // 2
     yy, xx = np.mgrid[0:size, 0:size]
-    far = (yy - best[0]) ** 2 + (xx - best[1]) ** 2 > 9
-    second = float(acc[far].min()) if far.any() else np.inf
-    # sub-pixel: the vertex of a parabola through the minimum and its neighbours, per axis
+    region = acc
+    if centre is not None:
+        inside = (yy - centre[0]) ** 2 + (xx - centre[1]) ** 2 <= window_px ** 2
+        region = np.where(inside, acc, np.inf)
+    best = np.unravel_index(int(np.argmin(region)), acc.shape)
+    far = ((yy - best[0]) ** 2 + (xx - best[1]) ** 2 > 9) & np.isfinite(region)
+    second = float(region[far].min()) if far.any() else np.inf
     sub = []
     for axis, i in ((1, best[1]), (0, best[0])):
         if 0 < i < size - 1:
@@ -139,13 +156,39 @@ def match_offset(piece: NDArray[np.int64], piece_bins: NDArray[np.int64],
     return offset, float(acc[best]), second
 
 
+def match_offset(piece: NDArray[np.int64], piece_bins: NDArray[np.int64],
+                 dist: NDArray[np.float32], radius: int) -> tuple[F64, float, float]:
+    """Where a contour piece sits in the real image on its own: :func:`best_offset` of its
+    :func:`chamfer_scores` over the whole search region."""
+    return best_offset(chamfer_scores(piece, piece_bins, dist, radius))
+
+
+def surface_slant(view: RenderedView, Kinv: F64, iu: int, iv: int, ray: F64,
+                  radius: int = 3) -> float:
+    """``|n . r|`` at pixel (iu, iv) of the virtual view: ``n`` the object surface's normal there
+    (the plane through the object pixels' points within ``radius``, from the depth map), ``r``
+    the unit viewing ray; 1 facing the camera, near 0 where the ray grazes the surface (an
+    occluding rim, whose point slides over a smooth surface as the object turns). 1.0 when
+    fewer than 6 object pixels are there to fit a plane."""
+    v0, u0 = max(iv - radius, 0), max(iu - radius, 0)
+    depth = view.depth_m[v0: iv + radius + 1, u0: iu + radius + 1]
+    mask = view.object_mask[v0: iv + radius + 1, u0: iu + radius + 1] & np.isfinite(depth)
+    vs, us = np.nonzero(mask)
+    if len(vs) < 6:
+        return 1.0
+    pix = np.column_stack([us + u0, vs + v0, np.ones(len(us))])
+    pts = (pix @ Kinv.T) * depth[vs, us][:, None]
+    _, _, vt = np.linalg.svd(pts - pts.mean(axis=0), full_matrices=False)
+    return float(abs(vt[-1] @ ray) / np.linalg.norm(ray))
+
+
 def extract_features(real_gray: U8, view: RenderedView, camera: PinholeCamera, X_PO: F64,
                      config: ContourFeatureConfig | None = None) -> ExtractedFeatures:
     """Match ``real_gray`` (H, W) against ``view`` rendered at ``X_PO`` (module docstring)."""
     import cv2
 
     cfg = config or ContourFeatureConfig()
-    counts = {"virtual_corners": 0, "on_object": 0, "matched": 0, "inliers": 0}
+    counts = {"virtual_corners": 0, "on_object": 0, "matched": 0, "inliers": 0, "rim": 0}
     empty = ExtractedFeatures(np.zeros((0, 2)), np.zeros((0, 3)), np.zeros((0, 2)), counts)
     if not view.object_mask.any():
         return empty
@@ -165,6 +208,7 @@ def extract_features(real_gray: U8, view: RenderedView, camera: PinholeCamera, X
     bins_v = _bins(th_virt[ys_v, xs_v], cfg.orientation_bins)
     dist = orientation_distance_maps(e_real, th_real, cfg.orientation_bins, cfg.chamfer_cap_px)
     src, dst = [], []
+    pieces: list[tuple[F64, F64]] = []  # (corner, its chamfer scores)
     for c in corners_v:
         if not (r + s <= c[0] < w - r - s and r + s <= c[1] < h - r - s):
             continue
@@ -172,7 +216,16 @@ def extract_features(real_gray: U8, view: RenderedView, camera: PinholeCamera, X
         in_piece = np.abs(pts_v - c).max(axis=1) <= r
         if in_piece.sum() < 6:
             continue
-        offset, score, second = match_offset(pts_v[in_piece], bins_v[in_piece], dist, s)
+        pieces.append((c, chamfer_scores(pts_v[in_piece], bins_v[in_piece], dist, s)))
+    centre = None
+    if cfg.vote_window_px is not None and pieces:
+        # the generalized Hough vote for one translation shared by all pieces (what a small
+        # pose error does to a small object's image); each piece then placed near it
+        votes = np.mean([acc for _, acc in pieces], axis=0)
+        row, col = np.unravel_index(int(np.argmin(votes)), votes.shape)
+        centre = (int(row), int(col))
+    for c, acc in pieces:
+        offset, score, second = best_offset(acc, centre, cfg.vote_window_px or 0.0)
         if score > cfg.max_chamfer_px or second - score < cfg.min_chamfer_margin_px:
             continue
         target = c + offset
@@ -195,7 +248,7 @@ def extract_features(real_gray: U8, view: RenderedView, camera: PinholeCamera, X
     src_a, dst_a = src_a[keep], dst_a[keep]
     # object points under the virtual corners: the nearest object depth around each corner
     points_O, ok = [], []
-    Kinv = np.linalg.inv(camera.K)
+    Kinv = np.asarray(np.linalg.inv(camera.K), dtype=np.float64)
     X_OC = fr.inverse(X_PO) @ camera.X_PC
     for u, v in src_a:
         iu, iv = round(u), round(v)
@@ -206,9 +259,13 @@ def extract_features(real_gray: U8, view: RenderedView, camera: PinholeCamera, X
             ok.append(False)
             points_O.append(np.zeros(3))
             continue
-        x_C = float(z.min()) * (Kinv @ np.array([u, v, 1.0]))
+        ray = Kinv @ np.array([u, v, 1.0])
+        x_C = float(z.min()) * ray
         points_O.append(X_OC[:3, :3] @ x_C + X_OC[:3, 3])
-        ok.append(True)
+        slant = surface_slant(view, Kinv, iu, iv, ray)
+        rim = cfg.min_surface_slant is not None and slant < cfg.min_surface_slant
+        counts["rim"] += int(rim)
+        ok.append(not rim)
     sel = np.array(ok, dtype=bool)
     counts["inliers"] = int(sel.sum())
     if sel.sum() < cfg.min_matches:

@@ -51,6 +51,8 @@ class ContourFeatureConfig:
     max_chamfer_px: float = 1.0  # the piece's mean distance to real edges at its match
     min_chamfer_margin_px: float = 0.5  # and how much worse the best offset 3 px away is
     corner_tolerance_px: float | None = None  # a real Harris corner this near the match
+    vote_window_px: float | None = None  # pieces placed this near the translation all vote for
+    min_surface_slant: float | None = None  # |n . ray| below this: a rim point, not a feature
     ransac_px: float = 2.5
     min_matches: int = 5
     sigma_px: float = 2.0  # the pixel std the features are published with (matching noise)
@@ -89,6 +91,10 @@ DOCS: Mapping[str, Mapping[str, str]] = {
         "min_chamfer_margin_px": "how much worse the best offset 3 px away must score (px)",
         "corner_tolerance_px": "a match lands this near a real Harris corner (px); null: "
                                "no such test",
+        "vote_window_px": "each piece placed within this of the translation all pieces vote "
+                          "for (px); null: each piece on its own",
+        "min_surface_slant": "a feature's surface must face the camera at least this much "
+                             "(|normal . ray|); null: rim points kept",
         "ransac_px": "RANSAC inlier distance of the 2-D similarity (px)",
         "min_matches": "fewest inliers for an image to give features",
         "sigma_px": "pixel std the features are published with (px)",
