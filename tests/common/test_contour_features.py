@@ -90,6 +90,8 @@ def test_render_with_a_known_offset_loses_70_percent_of_it(brush: dict, seed: in
 
 @pytest.mark.slow
 def test_no_object_in_the_image_no_features(brush: dict) -> None:
+    import cv2
+
     with SceneRenderer(brush["hand"], brush["obj"], brush["camera"].width,
                        brush["camera"].height) as renderer:
         cam, q, X_true = brush["camera"], brush["q"], brush["X_true"]
@@ -98,12 +100,20 @@ def test_no_object_in_the_image_no_features(brush: dict) -> None:
         hand_only = renderer.render(cam, away, q).gray
         X0 = _offset(X_true, 0)
         found = extract_features(hand_only, renderer.render(cam, X0, q), cam, X0)
-        # the real recorded frame without the object's pixels: the table shows there
-        real = brush["image"].copy()
+        # the real recorded frame with the object's pixels inpainted from around them (a flat
+        # fill would leave the object's outline in the image, which is what the pieces match)
         view_true = renderer.render(cam, X_true, q)
-        real[view_true.object_mask] = int(np.median(real[~view_true.object_mask]))
+        region = _dilated(view_true.object_mask, 3) & ~view_true.hand_mask
+        real = cv2.inpaint(brush["image"], region.astype(np.uint8) * 255, 5, cv2.INPAINT_TELEA)
         found_real = extract_features(real, renderer.render(cam, X0, q), cam, X0)
     assert len(found) == 0 and len(found_real) == 0, (found.counts, found_real.counts)
+
+
+def _dilated(mask: np.ndarray, radius: int) -> np.ndarray:
+    import cv2
+
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+    return cv2.dilate(mask.astype(np.uint8), kernel).astype(bool)
 
 
 @pytest.mark.slow
@@ -162,7 +172,7 @@ def test_pieces_placed_near_the_shared_translation() -> None:
     view = RenderedView(virtual, np.where(mask, 0.5, np.inf), mask, np.zeros_like(mask))
     cam = PinholeCamera("test", np.array([[300.0, 0, w / 2], [0, 300.0, h / 2], [0, 0, 1]]),
                         np.eye(4), w, h)
-    alone = ContourFeatureConfig(min_chamfer_margin_px=0.01)
+    alone = ContourFeatureConfig(min_chamfer_margin_px=0.01, vote_window_px=None)
     voted = ContourFeatureConfig(min_chamfer_margin_px=0.01, vote_window_px=5.0)
     found_alone = extract_features(real, view, cam, np.eye(4), alone)
     found_voted = extract_features(real, view, cam, np.eye(4), voted)

@@ -13,20 +13,28 @@ Five steps, per image:
    against the real edge image at every offset within ``search_radius_px`` by an oriented
    chamfer score (the mean distance of its pixels to real edges of their own orientation,
    capped at ``chamfer_cap_px``: a soft form of the translation-only generalized Hough vote).
-   With ``vote_window_px`` set, the pieces' scores are summed into one vote for the translation
-   they share (what a small pose error does to a small object's image) and each piece is
-   placed at its best offset within ``vote_window_px`` of it: a piece whose own best is a
-   look-alike elsewhere (print, clutter) is placed where the others say. A match is kept when
-   its score is at most ``max_chamfer_px``, the best offset more than 3 px away (in the same
-   region) scores ``min_chamfer_margin_px`` worse (a straight edge matches all along itself: no
-   corner there) and, if ``corner_tolerance_px`` is set, it lands that near a real Harris corner;
+   With ``vote_window_px`` set, the pieces' scores are averaged into one vote for the
+   translation they share (what a small pose error does to a small object's image; above
+   ``max_vote_px`` at its best, nothing in the image fits the drawing: no feature) and each
+   piece is placed at its best offset within ``vote_window_px`` of it: a piece whose own best is
+   a look-alike elsewhere (print, clutter) is placed where the others say. A placement is kept
+   when its score is at most ``max_chamfer_px``, the best offset more than 3 px away (in the
+   same region) scores ``min_chamfer_margin_px`` worse (a straight edge matches all along
+   itself: no corner there) and, if ``corner_tolerance_px`` is set, it lands that near a real
+   Harris corner;
 5. RANSAC over the matches (a 2-D similarity from virtual to real pixels, ``ransac_px``): what
-   a small pose error does to a small object's image; the outliers are wrong matches.
+   a small pose error does to a small object's image; the outliers are wrong matches. With the
+   vote, the pieces are then placed again, each within ``vote_window_px`` of where that
+   similarity puts it (a turn of the object moves its corners apart by more than the window),
+   and RANSAC runs once more.
 
 Each inlier gives a feature: the matched real pixel and the object point under the virtual
 corner (from the depth map: ``x_C = z K^-1 (u, v, 1)``, then ``x_O = X_PO^-1 X_PC x_C`` at the
 estimate the view was rendered at). See-through parts are not rendered, so a transparent body
 (the water bottle) yields no corner of its own; fewer than ``min_matches`` inliers: no features.
+With ``min_surface_slant`` set, a feature whose surface the viewing ray grazes
+(:func:`surface_slant`; an occluding rim, whose point slides over a smooth body as it turns,
+so that it is no fixed point of the object) is left out.
 """
 
 from __future__ import annotations
@@ -138,6 +146,8 @@ def best_offset(acc: F64, centre: tuple[int, int] | None = None, window_px: floa
     if centre is not None:
         inside = (yy - centre[0]) ** 2 + (xx - centre[1]) ** 2 <= window_px ** 2
         region = np.where(inside, acc, np.inf)
+        if not inside.any():  # the centre is beyond the search region
+            return np.zeros(2), np.inf, np.inf
     best = np.unravel_index(int(np.argmin(region)), acc.shape)
     far = ((yy - best[0]) ** 2 + (xx - best[1]) ** 2 > 9) & np.isfinite(region)
     second = float(region[far].min()) if far.any() else np.inf
@@ -182,11 +192,41 @@ def surface_slant(view: RenderedView, Kinv: F64, iu: int, iv: int, ray: F64,
     return float(abs(vt[-1] @ ray) / np.linalg.norm(ray))
 
 
+def _placed(pieces: list[tuple[F64, F64]], centres: list[tuple[int, int] | None],
+            corners_r: F64 | None, cfg: ContourFeatureConfig) -> tuple[F64, F64]:
+    """Virtual corners (k, 2) and where their pieces sit in the real image (k, 2), of the
+    pieces whose placement passes the module's tests (step 4); each placed within
+    ``vote_window_px`` of its centre cell, or anywhere for a centre ``None``."""
+    src, dst = [], []
+    for (c, acc), centre in zip(pieces, centres, strict=True):
+        offset, score, second = best_offset(acc, centre, cfg.vote_window_px or 0.0)
+        if score > cfg.max_chamfer_px or second - score < cfg.min_chamfer_margin_px:
+            continue
+        target = c + offset
+        if corners_r is not None and (not len(corners_r) or np.min(
+                np.linalg.norm(corners_r - target, axis=1)) > cfg.corner_tolerance_px):
+            continue
+        src.append(c)
+        dst.append(target)
+    return (np.array(src, dtype=np.float64).reshape(-1, 2),
+            np.array(dst, dtype=np.float64).reshape(-1, 2))
+
+
+def _similarity(src: F64, dst: F64, ransac_px: float) -> tuple[F64 | None, NDArray[np.bool_]]:
+    """RANSAC fit of a 2-D similarity ``dst ~ M [src, 1]`` (M (2, 3), None if none) and its
+    inliers (k,)."""
+    import cv2
+
+    M, inl = cv2.estimateAffinePartial2D(src, dst, method=cv2.RANSAC,
+                                         ransacReprojThreshold=ransac_px, maxIters=500,
+                                         confidence=0.995, refineIters=0)
+    keep = np.zeros(len(src), dtype=bool) if inl is None else inl.ravel().astype(bool)
+    return (None if M is None else np.asarray(M, dtype=np.float64)), keep
+
+
 def extract_features(real_gray: U8, view: RenderedView, camera: PinholeCamera, X_PO: F64,
                      config: ContourFeatureConfig | None = None) -> ExtractedFeatures:
     """Match ``real_gray`` (H, W) against ``view`` rendered at ``X_PO`` (module docstring)."""
-    import cv2
-
     cfg = config or ContourFeatureConfig()
     counts = {"virtual_corners": 0, "on_object": 0, "matched": 0, "inliers": 0, "rim": 0}
     empty = ExtractedFeatures(np.zeros((0, 2)), np.zeros((0, 3)), np.zeros((0, 2)), counts)
@@ -207,7 +247,6 @@ def extract_features(real_gray: U8, view: RenderedView, camera: PinholeCamera, X
     pts_v = np.column_stack([xs_v, ys_v]).astype(np.int64)
     bins_v = _bins(th_virt[ys_v, xs_v], cfg.orientation_bins)
     dist = orientation_distance_maps(e_real, th_real, cfg.orientation_bins, cfg.chamfer_cap_px)
-    src, dst = [], []
     pieces: list[tuple[F64, F64]] = []  # (corner, its chamfer scores)
     for c in corners_v:
         if not (r + s <= c[0] < w - r - s and r + s <= c[1] < h - r - s):
@@ -217,31 +256,30 @@ def extract_features(real_gray: U8, view: RenderedView, camera: PinholeCamera, X
         if in_piece.sum() < 6:
             continue
         pieces.append((c, chamfer_scores(pts_v[in_piece], bins_v[in_piece], dist, s)))
-    centre = None
+    centres: list[tuple[int, int] | None] = [None] * len(pieces)
     if cfg.vote_window_px is not None and pieces:
         # the generalized Hough vote for one translation shared by all pieces (what a small
         # pose error does to a small object's image); each piece then placed near it
         votes = np.mean([acc for _, acc in pieces], axis=0)
+        if cfg.max_vote_px is not None and float(votes.min()) > cfg.max_vote_px:
+            return empty  # no translation fits the pieces: the object is not where it is drawn
         row, col = np.unravel_index(int(np.argmin(votes)), votes.shape)
-        centre = (int(row), int(col))
-    for c, acc in pieces:
-        offset, score, second = best_offset(acc, centre, cfg.vote_window_px or 0.0)
-        if score > cfg.max_chamfer_px or second - score < cfg.min_chamfer_margin_px:
-            continue
-        target = c + offset
-        if corners_r is not None and (not len(corners_r) or np.min(
-                np.linalg.norm(corners_r - target, axis=1)) > cfg.corner_tolerance_px):
-            continue
-        src.append(c)
-        dst.append(target)
-    counts["matched"] = len(src)
-    if len(src) < cfg.min_matches:
+        centres = [(int(row), int(col))] * len(pieces)
+    src_a, dst_a = _placed(pieces, centres, corners_r, cfg)
+    counts["matched"] = len(src_a)
+    if len(src_a) < cfg.min_matches:
         return empty
-    src_a, dst_a = np.array(src, dtype=np.float64), np.array(dst, dtype=np.float64)
-    _, inl = cv2.estimateAffinePartial2D(src_a, dst_a, method=cv2.RANSAC,
-                                         ransacReprojThreshold=cfg.ransac_px, maxIters=500,
-                                         confidence=0.995, refineIters=0)
-    keep = np.zeros(len(src_a), dtype=bool) if inl is None else inl.ravel().astype(bool)
+    M, keep = _similarity(src_a, dst_a, cfg.ransac_px)
+    if cfg.vote_window_px is not None and M is not None:
+        # again, each piece near where the similarity fitted to the first placement puts it
+        # (a turn of the object moves its corners apart by more than the window)
+        pred = np.column_stack([np.array([c for c, _ in pieces]), np.ones(len(pieces))]) @ M.T
+        centres = [(round(p[1] - c[1]) + s, round(p[0] - c[0]) + s)
+                   for (c, _), p in zip(pieces, pred, strict=True)]
+        src_a, dst_a = _placed(pieces, centres, corners_r, cfg)
+        if len(src_a) < cfg.min_matches:
+            return empty
+        _, keep = _similarity(src_a, dst_a, cfg.ransac_px)
     counts["inliers"] = int(keep.sum())
     if keep.sum() < cfg.min_matches:
         return empty

@@ -49,13 +49,14 @@ class ContourFeatureConfig:
     orientation_bins: int = 16
     chamfer_cap_px: float = 4.0
     max_chamfer_px: float = 1.0  # the piece's mean distance to real edges at its match
-    min_chamfer_margin_px: float = 0.5  # and how much worse the best offset 3 px away is
+    min_chamfer_margin_px: float = 0.1  # and how much worse the best offset 3 px away is
     corner_tolerance_px: float | None = None  # a real Harris corner this near the match
-    vote_window_px: float | None = None  # pieces placed this near the translation all vote for
+    vote_window_px: float | None = 5.0  # pieces placed this near the translation all vote for
+    max_vote_px: float | None = 2.9  # and its mean score (px) at most this, else no feature
     min_surface_slant: float | None = None  # |n . ray| below this: a rim point, not a feature
     ransac_px: float = 2.5
     min_matches: int = 5
-    sigma_px: float = 2.0  # the pixel std the features are published with (matching noise)
+    sigma_px: float = 3.0  # the pixel std the features are published with (matching noise)
 
 
 @dataclass(frozen=True)
@@ -93,6 +94,8 @@ DOCS: Mapping[str, Mapping[str, str]] = {
                                "no such test",
         "vote_window_px": "each piece placed within this of the translation all pieces vote "
                           "for (px); null: each piece on its own",
+        "max_vote_px": "the pieces' mean chamfer score at their shared translation must be at "
+                       "most this (px), else the image gives no feature; null: no such test",
         "min_surface_slant": "a feature's surface must face the camera at least this much "
                              "(|normal . ray|); null: rim points kept",
         "ransac_px": "RANSAC inlier distance of the 2-D similarity (px)",
