@@ -219,3 +219,26 @@ def test_surface_slant_of_a_cylinder_and_a_tilted_plane() -> None:
     ray = Kinv @ np.array([u, h // 2, 1.0])
     n = np.array([np.sin(np.pi / 4), 0.0, -np.cos(np.pi / 4)])
     assert slant(plane, u) == pytest.approx(abs(n @ ray) / np.linalg.norm(ray), abs=1e-6)
+
+
+def test_rim_points_left_out_only_where_the_ray_grazes() -> None:
+    """The rectangles of the test above lie on a plane facing the camera (slant 1): a threshold
+    of 0.5 keeps every feature, one above 1 leaves every one out and counts it."""
+    from graspstate.common.vision.feature_config import ContourFeatureConfig
+    from graspstate.common.vision.render import RenderedView
+
+    h, w = 240, 320
+    rects = [(80, 70, 140, 120), (180, 110, 240, 170)]
+    virtual = _rectangles((h, w), rects, 180, 0)
+    real = _rectangles((h, w), [(x0 + 3, y0 + 2, x1 + 3, y1 + 2) for x0, y0, x1, y1 in rects],
+                       170, 60)
+    mask = virtual > 0
+    view = RenderedView(virtual, np.where(mask, 0.5, np.inf), mask, np.zeros_like(mask))
+    cam = PinholeCamera("test", np.array([[300.0, 0, w / 2], [0, 300.0, h / 2], [0, 0, 1]]),
+                        np.eye(4), w, h)
+    kept = extract_features(real, view, cam, np.eye(4),
+                            ContourFeatureConfig(min_surface_slant=0.5))
+    dropped = extract_features(real, view, cam, np.eye(4),
+                               ContourFeatureConfig(min_surface_slant=1.01))
+    assert len(kept) == 8 and kept.counts["rim"] == 0, kept.counts
+    assert len(dropped) == 0 and dropped.counts["rim"] == 8, dropped.counts

@@ -166,13 +166,6 @@ def best_offset(acc: F64, centre: tuple[int, int] | None = None, window_px: floa
     return offset, float(acc[best]), second
 
 
-def match_offset(piece: NDArray[np.int64], piece_bins: NDArray[np.int64],
-                 dist: NDArray[np.float32], radius: int) -> tuple[F64, float, float]:
-    """Where a contour piece sits in the real image on its own: :func:`best_offset` of its
-    :func:`chamfer_scores` over the whole search region."""
-    return best_offset(chamfer_scores(piece, piece_bins, dist, radius))
-
-
 def surface_slant(view: RenderedView, Kinv: F64, iu: int, iv: int, ray: F64,
                   radius: int = 3) -> float:
     """``|n . r|`` at pixel (iu, iv) of the virtual view: ``n`` the object surface's normal there
@@ -300,8 +293,8 @@ def extract_features(real_gray: U8, view: RenderedView, camera: PinholeCamera, X
         ray = Kinv @ np.array([u, v, 1.0])
         x_C = float(z.min()) * ray
         points_O.append(X_OC[:3, :3] @ x_C + X_OC[:3, 3])
-        slant = surface_slant(view, Kinv, iu, iv, ray)
-        rim = cfg.min_surface_slant is not None and slant < cfg.min_surface_slant
+        rim = cfg.min_surface_slant is not None and (
+            surface_slant(view, Kinv, iu, iv, ray) < cfg.min_surface_slant)
         counts["rim"] += int(rim)
         ok.append(not rim)
     sel = np.array(ok, dtype=bool)
