@@ -242,3 +242,24 @@ def test_rim_points_left_out_only_where_the_ray_grazes() -> None:
                                ContourFeatureConfig(min_surface_slant=1.01))
     assert len(kept) == 8 and kept.counts["rim"] == 0, kept.counts
     assert len(dropped) == 0 and dropped.counts["rim"] == 8, dropped.counts
+
+
+def test_rim_point_of_a_round_body_lies_where_the_ray_grazes_it() -> None:
+    """The water bottle seen from the side: for rays along and just outside its outline, the
+    rim point is on the ray (it projects back to the pixel) and beside the axis as seen from
+    the camera (x_O within R^2 / D + 1 mm of 0), not on the surface facing the camera."""
+    from graspstate.common.models.objects import ObjectModel
+    from graspstate.common.vision.camera import look_at
+    from graspstate.common.vision.contour_features import rim_point_O
+
+    obj = ObjectModel.load("water")
+    v = np.concatenate([p.vertices_O for p in obj.pieces])
+    z_mid, radius = 0.5 * (v[:, 2].min() + v[:, 2].max()), float(np.abs(v[:, 1]).max())
+    cam = PinholeCamera("side", np.array([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]]),
+                        look_at([0.5, 0.0, z_mid], [0.0, 0.0, z_mid]), 640, 480)
+    u_outline = 320 + 600.0 * radius / 0.5  # about where the outline is in the image row
+    for u in (u_outline - 1.0, u_outline, u_outline + 1.0):
+        x_O = rim_point_O(obj, np.eye(4), cam, u, 240.0)
+        uv, _ = cam.project(np.eye(4), x_O[None])
+        np.testing.assert_allclose(uv[0], [u, 240.0], atol=1e-6)
+        assert abs(x_O[0]) < radius**2 / 0.5 + 1e-3, x_O

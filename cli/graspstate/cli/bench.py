@@ -242,7 +242,7 @@ def time_feature_extraction(path: Path, max_images: int = 25) -> dict[str, Any]:
             t0 = time.perf_counter()
             view = r.render(item.camera, X, q)
             t1 = time.perf_counter()
-            found = extract_features(item.gray, view, item.camera, X)
+            found = extract_features(item.gray, view, item.camera, X, obj=obj)
             render_s.append(t1 - t0)
             extract_s.append(time.perf_counter() - t1)
             counts.append(len(found))

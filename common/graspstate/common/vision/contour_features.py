@@ -32,9 +32,12 @@ Each inlier gives a feature: the matched real pixel and the object point under t
 corner (from the depth map: ``x_C = z K^-1 (u, v, 1)``, then ``x_O = X_PO^-1 X_PC x_C`` at the
 estimate the view was rendered at). See-through parts are not rendered, so a transparent body
 (the water bottle) yields no corner of its own; fewer than ``min_matches`` inliers: no features.
-With ``min_surface_slant`` set, a feature whose surface the viewing ray grazes
-(:func:`surface_slant`; an occluding rim, whose point slides over a smooth body as it turns,
-so that it is no fixed point of the object) is left out.
+Where the viewing ray grazes the surface (:func:`surface_slant` below
+``rim_from_model_slant``: a corner on a smooth outline), the depth map's point, a pixel or two
+inside the outline on the surface facing the camera, would move across the outline as the
+body turns about its axis while the outline itself stays: such features take the model's rim
+point on the ray instead (:func:`rim_point_O`, which needs the object model). With
+``min_surface_slant`` set, features below that slant are left out altogether.
 """
 
 from __future__ import annotations
@@ -45,6 +48,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from graspstate.common import frames as fr
+from graspstate.common.models.objects import ObjectModel
 from graspstate.common.vision.camera import PinholeCamera
 from graspstate.common.vision.feature_config import ContourFeatureConfig
 from graspstate.common.vision.render import RenderedView
@@ -166,6 +170,40 @@ def best_offset(acc: F64, centre: tuple[int, int] | None = None, window_px: floa
     return offset, float(acc[best]), second
 
 
+def rim_point_O(obj: ObjectModel, X_PO: F64, camera: PinholeCamera, u: float, v: float,
+                ) -> F64:
+    """The point (3,) m in O where the viewing ray of pixel (u, v) grazes the object: on the ray,
+    the foot of the perpendicular from the centre of the convex piece nearest the ray (coal's
+    distance to a thin segment along it). On a round body's outline that is the rim point, where
+    the surface turns away from the ray: turning the body about its axis moves the rim along
+    the ray, not across the outline (a point taken from the depth map, a pixel or two inside the
+    outline, would move across it). A polygonal piece's rim is a whole facet; the foot of the
+    perpendicular picks its middle."""
+    import coal
+
+    from graspstate.common.estimation.pair_bounds import distance_request
+    from graspstate.common.geometry import transform3s
+
+    R_PC, c_P = camera.X_PC[:3, :3], camera.X_PC[:3, 3]
+    d = R_PC @ (np.linalg.inv(camera.K) @ np.array([u, v, 1.0]))
+    d /= np.linalg.norm(d)
+    depth = max(float(d @ (X_PO[:3, 3] - c_P)), 0.05)  # the object's origin along the ray
+    x = np.cross(d, [1.0, 0.0, 0.0] if abs(d[0]) < 0.9 else [0.0, 1.0, 0.0])
+    x /= np.linalg.norm(x)
+    X_PS = fr.pose(np.column_stack([x, np.cross(d, x), d]), c_P + d * depth)
+    segment, T_PS, T_PO = coal.Capsule(1e-6, depth), transform3s(X_PS), transform3s(X_PO)
+    request = distance_request()
+    nearest, best_d = obj.pieces[0], np.inf
+    for piece in obj.pieces:
+        dist = coal.distance(piece.shape, T_PO, segment, T_PS, request, coal.DistanceResult())
+        if dist < best_d:
+            nearest, best_d = piece, dist
+    centre_P = X_PO[:3, :3] @ nearest.vertices_O.mean(axis=0) + X_PO[:3, 3]
+    rim_P = c_P + d * float(d @ (centre_P - c_P))
+    X_OP = fr.inverse(X_PO)
+    return X_OP[:3, :3] @ rim_P + X_OP[:3, 3]
+
+
 def surface_slant(view: RenderedView, Kinv: F64, iu: int, iv: int, ray: F64,
                   radius: int = 3) -> float:
     """``|n . r|`` at pixel (iu, iv) of the virtual view: ``n`` the object surface's normal there
@@ -218,8 +256,10 @@ def _similarity(src: F64, dst: F64, ransac_px: float) -> tuple[F64 | None, NDArr
 
 
 def extract_features(real_gray: U8, view: RenderedView, camera: PinholeCamera, X_PO: F64,
-                     config: ContourFeatureConfig | None = None) -> ExtractedFeatures:
-    """Match ``real_gray`` (H, W) against ``view`` rendered at ``X_PO`` (module docstring)."""
+                     config: ContourFeatureConfig | None = None,
+                     obj: ObjectModel | None = None) -> ExtractedFeatures:
+    """Match ``real_gray`` (H, W) against ``view`` rendered at ``X_PO`` (module docstring);
+    ``obj``, the model the view was rendered from, is needed for ``rim_from_model_slant``."""
     cfg = config or ContourFeatureConfig()
     counts = {"virtual_corners": 0, "on_object": 0, "matched": 0, "inliers": 0, "rim": 0}
     empty = ExtractedFeatures(np.zeros((0, 2)), np.zeros((0, 3)), np.zeros((0, 2)), counts)
@@ -284,8 +324,8 @@ def extract_features(real_gray: U8, view: RenderedView, camera: PinholeCamera, X
     for u, v in src_a:
         iu, iv = round(u), round(v)
         win = view.depth_m[max(iv - 2, 0): iv + 3, max(iu - 2, 0): iu + 3]
-        obj = view.object_mask[max(iv - 2, 0): iv + 3, max(iu - 2, 0): iu + 3]
-        z = win[obj]
+        on_obj = view.object_mask[max(iv - 2, 0): iv + 3, max(iu - 2, 0): iu + 3]
+        z = win[on_obj]
         if not len(z) or not np.isfinite(z.min()):
             ok.append(False)
             points_O.append(np.zeros(3))
@@ -293,8 +333,12 @@ def extract_features(real_gray: U8, view: RenderedView, camera: PinholeCamera, X
         ray = Kinv @ np.array([u, v, 1.0])
         x_C = float(z.min()) * ray
         points_O.append(X_OC[:3, :3] @ x_C + X_OC[:3, 3])
-        rim = cfg.min_surface_slant is not None and (
-            surface_slant(view, Kinv, iu, iv, ray) < cfg.min_surface_slant)
+        slant = (surface_slant(view, Kinv, iu, iv, ray) if cfg.min_surface_slant is not None
+                 or cfg.rim_from_model_slant is not None else 1.0)
+        if obj is not None and cfg.rim_from_model_slant is not None and (
+                slant < cfg.rim_from_model_slant):
+            points_O[-1] = rim_point_O(obj, X_PO, camera, u, v)
+        rim = cfg.min_surface_slant is not None and slant < cfg.min_surface_slant
         counts["rim"] += int(rim)
         ok.append(not rim)
     sel = np.array(ok, dtype=bool)

@@ -53,6 +53,7 @@ class ContourFeatureConfig:
     corner_tolerance_px: float | None = None  # a real Harris corner this near the match
     vote_window_px: float | None = 5.0  # pieces placed this near the translation all vote for
     max_vote_px: float | None = 2.9  # and its mean score (px) at most this, else no feature
+    rim_from_model_slant: float | None = 0.3  # below this slant, the point from the model's rim
     min_surface_slant: float | None = None  # |n . ray| below this: a rim point, not a feature
     ransac_px: float = 2.5
     min_matches: int = 5
@@ -96,6 +97,9 @@ DOCS: Mapping[str, Mapping[str, str]] = {
                           "for (px); null: each piece on its own",
         "max_vote_px": "the pieces' mean chamfer score at their shared translation must be at "
                        "most this (px), else the image gives no feature; null: no such test",
+        "rim_from_model_slant": "a feature whose surface faces the camera less than this "
+                                "(|normal . ray|) takes its point from the model's rim; null: "
+                                "from the depth map",
         "min_surface_slant": "a feature's surface must face the camera at least this much "
                              "(|normal . ray|); null: rim points kept",
         "ransac_px": "RANSAC inlier distance of the 2-D similarity (px)",

@@ -181,7 +181,7 @@ class ContourFeatureSource:
         if size not in self._renderers:
             self._renderers[size] = SceneRenderer(self.hand, self.obj, *size)
         view = self._renderers[size].render(cam, X_PO, q_rad)
-        found = extract_features(item.gray, view, cam, X_PO, self.config)
+        found = extract_features(item.gray, view, cam, X_PO, self.config, self.obj)
         self.seconds_per_image.append(time.perf_counter() - t0)
         if not len(found):
             self.empty += 1
