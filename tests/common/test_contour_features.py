@@ -19,7 +19,7 @@ from graspstate.common.recording import RecordingReader, read_scene_init
 from graspstate.common.vision.camera import PinholeCamera
 from graspstate.common.vision.contour_features import extract_features
 from graspstate.common.vision.pixels import image_pixels
-from graspstate.common.vision.render import SceneRenderer
+from graspstate.common.vision.render import RenderedView, SceneRenderer
 
 RECORDINGS = Path(__file__).resolve().parents[2] / "recordings"
 
@@ -147,6 +147,24 @@ def _rectangles(shape: tuple[int, int], rects: list[tuple[int, int, int, int]], 
     return img
 
 
+_RECTS = [(80, 70, 140, 120), (180, 110, 240, 170)]  # two rectangles: eight corners
+_H, _W = 240, 320
+
+
+def _rectangle_scene(shift: tuple[int, int]) -> tuple[np.ndarray, RenderedView, PinholeCamera]:
+    """The real image (the rectangles moved by ``shift`` px, on grey), the virtual view (them
+    in place, on a plane 0.5 m away facing the camera) and its camera."""
+    dx, dy = shift
+    real = _rectangles((_H, _W), [(x0 + dx, y0 + dy, x1 + dx, y1 + dy)
+                                  for x0, y0, x1, y1 in _RECTS], 170, 60)
+    virtual = _rectangles((_H, _W), _RECTS, 180, 0)
+    mask = virtual > 0
+    view = RenderedView(virtual, np.where(mask, 0.5, np.inf), mask, np.zeros_like(mask))
+    cam = PinholeCamera("test", np.array([[300.0, 0, _W / 2], [0, 300.0, _H / 2], [0, 0, 1]]),
+                        np.eye(4), _W, _H)
+    return real, view, cam
+
+
 def test_pieces_placed_near_the_shared_translation() -> None:
     """Two rectangles (eight corners) seen shifted by (6, -4) px; one corner's vertex is worn
     away in the real image and a clean copy of it (a decoy) stands 10 px off. On its own that
@@ -156,22 +174,13 @@ def test_pieces_placed_near_the_shared_translation() -> None:
 
     from graspstate.common.vision.contour_features import ExtractedFeatures
     from graspstate.common.vision.feature_config import ContourFeatureConfig
-    from graspstate.common.vision.render import RenderedView
 
-    h, w = 240, 320
-    rects = [(80, 70, 140, 120), (180, 110, 240, 170)]
-    virtual = _rectangles((h, w), rects, 180, 0)
     shift = np.array([6, -4])
-    moved = [(x0 + 6, y0 - 4, x1 + 6, y1 - 4) for x0, y0, x1, y1 in rects]
-    real = _rectangles((h, w), moved, 170, 60)
+    real, view, cam = _rectangle_scene((6, -4))
     worn = (140 + 6, 120 - 4)  # the first rectangle's bottom-right corner, in the real image
     cv2.circle(real, worn, 4, 60, thickness=-1)
     decoy = (worn[0] + 10, worn[1] + 10)
     cv2.rectangle(real, (decoy[0] - 12, decoy[1] - 12), decoy, 170, thickness=-1)
-    mask = virtual > 0
-    view = RenderedView(virtual, np.where(mask, 0.5, np.inf), mask, np.zeros_like(mask))
-    cam = PinholeCamera("test", np.array([[300.0, 0, w / 2], [0, 300.0, h / 2], [0, 0, 1]]),
-                        np.eye(4), w, h)
     alone = ContourFeatureConfig(min_chamfer_margin_px=0.01, vote_window_px=None)
     voted = ContourFeatureConfig(min_chamfer_margin_px=0.01, vote_window_px=5.0)
     found_alone = extract_features(real, view, cam, np.eye(4), alone)
@@ -191,7 +200,6 @@ def test_surface_slant_of_a_cylinder_and_a_tilted_plane() -> None:
     """``surface_slant`` from a depth map: ~1 where a cylinder faces the camera, near 0 at its
     occluding rim, cos 45 deg on a plane turned 45 deg about the image's vertical."""
     from graspstate.common.vision.contour_features import surface_slant
-    from graspstate.common.vision.render import RenderedView
 
     h, w, f = 120, 160, 300.0
     K = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1]])
@@ -225,17 +233,8 @@ def test_rim_points_left_out_only_where_the_ray_grazes() -> None:
     """The rectangles of the test above lie on a plane facing the camera (slant 1): a threshold
     of 0.5 keeps every feature, one above 1 leaves every one out and counts it."""
     from graspstate.common.vision.feature_config import ContourFeatureConfig
-    from graspstate.common.vision.render import RenderedView
 
-    h, w = 240, 320
-    rects = [(80, 70, 140, 120), (180, 110, 240, 170)]
-    virtual = _rectangles((h, w), rects, 180, 0)
-    real = _rectangles((h, w), [(x0 + 3, y0 + 2, x1 + 3, y1 + 2) for x0, y0, x1, y1 in rects],
-                       170, 60)
-    mask = virtual > 0
-    view = RenderedView(virtual, np.where(mask, 0.5, np.inf), mask, np.zeros_like(mask))
-    cam = PinholeCamera("test", np.array([[300.0, 0, w / 2], [0, 300.0, h / 2], [0, 0, 1]]),
-                        np.eye(4), w, h)
+    real, view, cam = _rectangle_scene((3, 2))
     kept = extract_features(real, view, cam, np.eye(4),
                             ContourFeatureConfig(min_surface_slant=0.5))
     dropped = extract_features(real, view, cam, np.eye(4),
