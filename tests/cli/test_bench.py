@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from graspstate.cli import main
 
 
@@ -36,3 +38,21 @@ def test_bench_times_the_pipeline_over_zenoh(capsys) -> None:
             assert 0.0 < r[f"{prefix}_median_ms"] <= r[f"{prefix}_p99_ms"] <= r[f"{prefix}_max_ms"]
         # the first estimate of a stamp never comes after its final one
         assert r["latency_median_ms"] <= r["final_latency_median_ms"]
+
+
+def test_a_faster_joint_rate_plays_the_recorded_motion_at_its_own_speed() -> None:
+    from graspstate.cli.bench_pipeline import resampled
+    from graspstate.common.messages import JointState
+
+    names = ["a", "b"]
+    recorded = [JointState(stamp_ns=7_000_000 + k * 5_000_000, names=names,
+                           q_rad=[0.01 * k, -0.02 * k], tau_Nm=[0.1 * k, 0.0])
+                for k in range(5)]  # 200 Hz, q and tau linear in time
+    same = resampled(recorded, 200.0, 5, 10**12)
+    assert [js.q_rad for js in same] == [js.q_rad for js in recorded]
+    fast = resampled(recorded, 1000.0, 21, 10**12)
+    assert [js.stamp_ns - 10**12 for js in fast] == [k * 1_000_000 for k in range(21)]
+    # 1 ms apart at 1 kHz is a fifth of a recorded step, not a whole one (no fast-forward)
+    assert fast[1].q_rad == pytest.approx([0.002, -0.004])
+    assert fast[13].tau_Nm == pytest.approx([0.26, 0.0])
+    assert fast[20].q_rad == pytest.approx(recorded[4].q_rad)  # the last state, then held
