@@ -24,6 +24,11 @@ not in the JSON.
 ``--torque-audit``: no estimation; the torque stage at each ground-truth sample's true state,
 counting the torque contacts it accepts on links that do not touch
 (:mod:`graspstate.common.torque_audit`; ``--json``: ``{"torque_audit": [...]}``).
+``--prediction-audit``: how well the rigid-contact prediction (Eq. 7) follows the true object
+motion, with the simulator's contacts, with the model's contacts at the true state, and as the
+estimator of the first joint mode in ``--modes`` predicts it
+(:mod:`graspstate.common.prediction_audit`; ``--json``: ``{"prediction_audit": [...]}``, the
+pooled audit last).
 ``--record OUT.mcap`` writes every mode's estimates (key ``graspstate/eval/<mode>/estimate``) and
 the ground truth; with several recordings, one file each: ``OUT-<recording stem>.mcap``.
 ``--config FILE``: the ``estimator`` section of a YAML configuration file
@@ -61,6 +66,7 @@ from graspstate.common.log import get_logger
 from graspstate.common.models.hand import HandModel, resolve_hand_urdf
 from graspstate.common.models.objects import ObjectModel
 from graspstate.common.monte_carlo import MonteCarloResult, monte_carlo
+from graspstate.common.prediction_audit import audit_prediction, format_audits, pooled
 from graspstate.common.progress import Progress
 from graspstate.common.recording import RecordingWriter
 from graspstate.common.torque_audit import audit_torque_contacts
@@ -103,6 +109,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="instead of estimating: run the torque stage at the true state and "
                              "count the torque contacts it invents (graspstate.common."
                              "torque_audit)")
+    parser.add_argument("--prediction-audit", action="store_true",
+                        help="instead of scoring: compare the rigid-contact prediction of the "
+                             "object's motion with the true motion (graspstate.common."
+                             "prediction_audit)")
     parser.add_argument("--plots", type=Path, default=None, metavar="DIR",
                         help="write error-over-time PNGs to DIR (Monte Carlo: median and 5-95 %% "
                              "band per mode; needs matplotlib)")
@@ -268,6 +278,29 @@ def _run_torque_audit(args: argparse.Namespace, config: EkfConfig) -> int:
     return 0
 
 
+def _run_prediction_audit(args: argparse.Namespace, modes: tuple[Mode, ...],
+                          config: EkfConfig) -> int:
+    joint_modes = [m for m in modes if m in (Mode.JOINTS, Mode.JOINTS_TORQUE)]
+    if not joint_modes:
+        print("graspstate eval: --prediction-audit needs joints or joints+torque in --modes",
+              file=sys.stderr)
+        return 2
+    audits = []
+    for path in args.recordings:
+        try:
+            audits.append(audit_prediction(path, config, joint_modes[0]))
+        except (ValueError, OSError) as exc:
+            text = str(exc) if str(path) in str(exc) else f"{path}: {exc}"
+            print(f"graspstate eval: {text}".replace("\n", " "), file=sys.stderr)
+            return 2
+    if args.json:
+        rows = [*audits, pooled(audits)] if len(audits) > 1 else audits
+        print(json.dumps({"prediction_audit": [a.to_json() for a in rows]}))
+        return 0
+    print("\n".join(format_audits(audits)))
+    return 0
+
+
 def _write_plots(folder: Path, results: list[MonteCarloResult] | list[RecordingResult],
                  ) -> list[str]:
     """One PNG per recording in ``folder`` (see :mod:`graspstate.cli.plots`); their paths."""
@@ -306,6 +339,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if args.torque_audit:
         return _run_torque_audit(args, config)
+    if args.prediction_audit:
+        return _run_prediction_audit(args, modes, config)
     if args.monte_carlo is not None:
         return _run_monte_carlo(args, modes, config)
     several = len(args.recordings) > 1
