@@ -49,6 +49,7 @@ def test_rigid_contacts_explain_the_brush_translation_with_the_simulators_contac
     assert sim["translation"].scores()["residual"] < 0.3
     assert sim["rotation"].scores()["cos"] > 0.7
     assert audit.sums["estimator"]["translation"].n > 10  # the estimator's own spans scored
+    assert sum(audit.spans.values()) == audit.sums["estimator"]["translation"].n
     both = pooled([audit, audit])
     assert both.sums["model"]["rotation"].n == 2 * audit.sums["model"]["rotation"].n
 

@@ -12,7 +12,11 @@ This audit compares such predicted motions with the simulator's true ones, over 
   object model at the true pose and the true joints, ``d < touch_distance_m``);
 - ``estimator``: the motion the estimator of ``mode`` predicts, from the shipped initial
   estimate: the sum of its predicted-only steps between two fusion steps (its own contacts at its
-  own estimate, measured joints), against the true motion over the same stamps.
+  own estimate, measured joints), against the true motion over the same stamps. Its spans are
+  also counted by why they moved the object or not (:attr:`PredictionAudit.spans`):
+  ``no_drive`` (fewer than ``predict_min_chains`` fingers press the estimate), ``squeezed``
+  (contacts, but the squeeze test, ``predict_max_residual``, stopped every step) or
+  ``predicted``.
 
 Per kind and per part (translation of the object origin in P, m; rotation vector in P, rad),
 pooled over intervals: ``cos`` (the sums' cosine, 1 = same direction), ``gain`` (the regression of
@@ -91,6 +95,9 @@ class PredictionAudit:
     scenario: str
     mode: str
     sums: dict[str, dict[str, MotionSums]] = field(default_factory=_sums)
+    # the estimator's moving spans by outcome: no_drive, squeezed, predicted
+    spans: dict[str, int] = field(
+        default_factory=lambda: {"no_drive": 0, "squeezed": 0, "predicted": 0})
 
     def to_json(self) -> dict[str, Any]:
         """Scores per kind and part; a score without motion (nan) is null."""
@@ -100,7 +107,8 @@ class PredictionAudit:
 
         return {"recording": self.recording, "scenario": self.scenario, "mode": self.mode,
                 **{k: {p: clean(s.scores()) for p, s in parts.items()}
-                   for k, parts in self.sums.items()}}
+                   for k, parts in self.sums.items()},
+                "estimator_spans": dict(self.spans)}
 
 
 def pooled(audits: Iterable[PredictionAudit], name: str = "all") -> PredictionAudit:
@@ -112,6 +120,8 @@ def pooled(audits: Iterable[PredictionAudit], name: str = "all") -> PredictionAu
         for k in KINDS:
             for p in PARTS:
                 out.sums[k][p].merge(a.sums[k][p])
+        for why, n in a.spans.items():
+            out.spans[why] += n
     if out is None:
         raise ValueError("pooled: no audits")
     return out
@@ -203,6 +213,7 @@ def _audit_estimator(out: PredictionAudit, scene: SceneInit, gts: list[GroundTru
     filt = GraspEKF(hand, obj, scene, mode, cfg)
     span: list[int] = []  # stamps of a run of predicted-only steps: [start, end]
     moved = [np.zeros(3), np.zeros(3)]
+    driven = [False]  # the span had driving contacts
 
     def close_span() -> None:
         if len(span) == 2:
@@ -212,6 +223,9 @@ def _audit_estimator(out: PredictionAudit, scene: SceneInit, gts: list[GroundTru
                 if np.linalg.norm(dp) >= min_motion_m:
                     out.sums["estimator"]["translation"].add(moved[0].copy(), dp)
                     out.sums["estimator"]["rotation"].add(moved[1].copy(), dr)
+                    still = not (moved[0].any() or moved[1].any())
+                    why = "no_drive" if not driven[0] else "squeezed" if still else "predicted"
+                    out.spans[why] += 1
         span.clear()
         moved[0][:] = 0.0
         moved[1][:] = 0.0
@@ -228,6 +242,7 @@ def _audit_estimator(out: PredictionAudit, scene: SceneInit, gts: list[GroundTru
         dp, dr = motion(before.X_PO, after.X_PO)
         moved[0] += dp
         moved[1] += dr
+        driven[0] = filt.drive is not None
         span[:] = [span[0] if span else before.stamp_ns, after.stamp_ns]
     close_span()
 
@@ -243,6 +258,11 @@ def format_audits(audits: list[PredictionAudit]) -> list[str]:
             lines.append(f"{Path(a.recording).name:<28}{kind:<11}{t['intervals']:>10d}  "
                          f"{t['cos']:>8.2f}{t['gain']:>6.2f}{t['residual']:>7.2f}        "
                          f"{r['cos']:>8.2f}{r['gain']:>6.2f}{r['residual']:>7.2f}")
+    for a in rows:
+        sp = a.spans
+        lines.append(f"{Path(a.recording).name:<28}estimator spans: {sp['predicted']} predicted, "
+                     f"{sp['squeezed']} stopped by the squeeze test, {sp['no_drive']} without "
+                     "driving contacts")
     lines.append("(moving intervals only; cos 1 and residual 0: the prediction is exact; "
                  "residual 1: as far off as no motion)")
     return lines

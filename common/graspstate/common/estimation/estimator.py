@@ -293,6 +293,12 @@ class GraspEKF:
         return self._state
 
     @property
+    def drive(self) -> ekf.TwistMap | None:
+        """The contacts that move the object between fusion steps (from the last one), or None
+        when none do (fewer than ``predict_min_chains`` fingers press)."""
+        return self._drive
+
+    @property
     def history(self) -> tuple[HistoryEntry, ...]:
         """Snapshots and inputs of the last ``history_s`` seconds, oldest first."""
         return tuple(self._history)
