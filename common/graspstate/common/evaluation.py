@@ -254,6 +254,19 @@ def find_key(keys: Sequence[str], suffix: str, path: Path | str = "") -> str:
     return found[0]
 
 
+def open_run(path: Path | str) -> tuple[RecordingReader, list[str], SceneInit, HandModel,
+                                        ObjectModel]:
+    """A recording's reader, its keys, its SceneInit and the models it names
+    (:func:`load_models`); :class:`RecordingError` without a SceneInit."""
+    reader = RecordingReader(path)
+    keys = [c.key for c in reader.channels()]
+    scene = reader.first(find_key(keys, "scene/init", path))
+    if not isinstance(scene, SceneInit):
+        raise RecordingError(f"{path}: no SceneInit")
+    hand, obj = load_models(scene)
+    return reader, keys, scene, hand, obj
+
+
 def load_models(scene: SceneInit) -> tuple[HandModel, ObjectModel]:
     """The hand and object models that ``scene`` names.
 

@@ -40,9 +40,11 @@ from graspstate.common.estimation import ekf
 from graspstate.common.estimation.config import EkfConfig
 from graspstate.common.estimation.contacts import contacts_from_gjk
 from graspstate.common.estimation.estimator import GraspEKF, Mode
-from graspstate.common.evaluation import find_key, load_models
+from graspstate.common.evaluation import find_key, open_run
 from graspstate.common.messages import GroundTruth, JointState, SceneInit
-from graspstate.common.recording import RecordingError, RecordingReader
+from graspstate.common.models.hand import HandModel, HandWorkspace
+from graspstate.common.models.objects import ObjectModel
+from graspstate.common.recording import RecordingError
 
 F64 = NDArray[np.float64]
 KINDS = ("simulator", "model", "estimator")
@@ -143,12 +145,7 @@ def audit_prediction(path: Path | str, config: EkfConfig | None = None,
     if mode not in (Mode.JOINTS, Mode.JOINTS_TORQUE):
         raise ValueError(f"prediction audit: mode {mode.value}: expected joints or joints+torque")
     period = interval_s if interval_s is not None else 1.0 / (cfg.update_rate_hz or 25.0)
-    reader = RecordingReader(path)
-    keys = [c.key for c in reader.channels()]
-    scene = reader.first(find_key(keys, "scene/init", path))
-    if not isinstance(scene, SceneInit):
-        raise RecordingError(f"{path}: no SceneInit")
-    hand, obj = load_models(scene)
+    reader, keys, scene, hand, obj = open_run(path)
     ws = hand.new_workspace()
     gts: list[GroundTruth] = []
     jss: list[JointState] = []
@@ -166,8 +163,9 @@ def audit_prediction(path: Path | str, config: EkfConfig | None = None,
     return out
 
 
-def _audit_truth(out: PredictionAudit, gts: list[GroundTruth], hand: Any, ws: Any, obj: Any,
-                 cfg: EkfConfig, period_s: float, min_motion_m: float) -> None:
+def _audit_truth(out: PredictionAudit, gts: list[GroundTruth], hand: HandModel,
+                 ws: HandWorkspace, obj: ObjectModel, cfg: EkfConfig, period_s: float,
+                 min_motion_m: float) -> None:
     damping = cfg.pinv_damping
     names = [link.name for link in hand.links]
     i = 0
@@ -199,8 +197,8 @@ def _audit_truth(out: PredictionAudit, gts: list[GroundTruth], hand: Any, ws: An
 
 
 def _audit_estimator(out: PredictionAudit, scene: SceneInit, gts: list[GroundTruth],
-                     jss: list[JointState], hand: Any, obj: Any, cfg: EkfConfig, mode: Mode,
-                     min_motion_m: float) -> None:
+                     jss: list[JointState], hand: HandModel, obj: ObjectModel, cfg: EkfConfig,
+                     mode: Mode, min_motion_m: float) -> None:
     gt_t = np.array([g.stamp_ns for g in gts])
 
     def truth_at(stamp_ns: int) -> F64 | None:

@@ -22,9 +22,9 @@ import numpy as np
 from graspstate.common.estimation.config import EkfConfig
 from graspstate.common.estimation.contacts import contacts_from_gjk
 from graspstate.common.estimation.torque import finger_chains, infer_torque_contacts
-from graspstate.common.evaluation import find_key, load_models
-from graspstate.common.messages import GroundTruth, JointState, SceneInit
-from graspstate.common.recording import RecordingError, RecordingReader
+from graspstate.common.evaluation import find_key, open_run
+from graspstate.common.messages import GroundTruth, JointState
+from graspstate.common.recording import RecordingError
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,12 +64,7 @@ def audit_torque_contacts(path: Path | str, config: EkfConfig | None = None) -> 
     """
     path = Path(path)
     cfg = config or EkfConfig()
-    reader = RecordingReader(path)
-    keys = [c.key for c in reader.channels()]
-    scene = reader.first(find_key(keys, "scene/init", path))
-    if not isinstance(scene, SceneInit):
-        raise RecordingError(f"{path}: no SceneInit")
-    hand, obj = load_models(scene)
+    reader, keys, scene, hand, obj = open_run(path)
     ws = hand.new_workspace()
     chains = finger_chains(hand)
     tcfg = cfg.torque_config()
