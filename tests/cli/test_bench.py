@@ -55,4 +55,6 @@ def test_a_faster_joint_rate_plays_the_recorded_motion_at_its_own_speed() -> Non
     # 1 ms apart at 1 kHz is a fifth of a recorded step, not a whole one (no fast-forward)
     assert fast[1].q_rad == pytest.approx([0.002, -0.004])
     assert fast[13].tau_Nm == pytest.approx([0.26, 0.0])
-    assert fast[20].q_rad == pytest.approx(recorded[4].q_rad)  # the last state, then held
+    assert fast[20].q_rad == pytest.approx(recorded[4].q_rad)  # the recording's last state
+    with pytest.raises(ValueError, match="21 at 1000 Hz"):
+        resampled(recorded, 1000.0, 25, 10**12)  # nothing beyond the recording

@@ -10,7 +10,14 @@ import numpy as np
 import pytest
 
 from graspstate.cli import main
-from graspstate.common.prediction_audit import MotionSums, audit_prediction, motion, pooled
+from graspstate.common import frames as fr
+from graspstate.common.prediction_audit import (
+    MotionSums,
+    audit_prediction,
+    motion,
+    pooled,
+    pose_at,
+)
 
 RECORDINGS = Path(__file__).resolve().parents[2] / "recordings"
 
@@ -40,6 +47,20 @@ def test_motion_is_the_origin_shift_and_the_rotation_vector_in_P() -> None:
     np.testing.assert_allclose(dr, [0.0, 0.0, 0.1], atol=1e-12)
 
 
+def test_truth_between_samples_is_interpolated_along_the_geodesic() -> None:
+    c, s = math.cos(0.2), math.sin(0.2)
+    X = np.tile(np.eye(4), (2, 1, 1))
+    X[1, :3, :3] = [[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]]  # 0.2 rad about x_P
+    X[1, :3, 3] = [0.0, 0.0, 0.01]
+    stamps = np.array([10_000_000, 20_000_000], dtype=np.int64)
+    mid = pose_at(stamps, X, 17_500_000)
+    assert mid is not None
+    np.testing.assert_allclose(mid[:3, 3], [0.0, 0.0, 0.0075], atol=1e-15)
+    np.testing.assert_allclose(fr.so3_log(mid[:3, :3]), [0.15, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_array_equal(pose_at(stamps, X, 20_000_000), X[1])  # a sample: itself
+    assert pose_at(stamps, X, 20_000_001) is None and pose_at(stamps, X, 9_999_999) is None
+
+
 def test_rigid_contacts_explain_the_brush_translation_with_the_simulators_contacts() -> None:
     audit = audit_prediction(RECORDINGS / "brush.mcap", mode="joints")
     sim = audit.sums["simulator"]
@@ -49,7 +70,9 @@ def test_rigid_contacts_explain_the_brush_translation_with_the_simulators_contac
     assert sim["translation"].scores()["residual"] < 0.3
     assert sim["rotation"].scores()["cos"] > 0.7
     assert audit.sums["estimator"]["translation"].n > 10  # the estimator's own spans scored
-    assert sum(audit.spans.values()) == audit.sums["estimator"]["translation"].n
+    # the brush's spans: some driven and predicted, most without driving contacts (measured
+    # 20 / 36 of 56)
+    assert audit.spans["predicted"] > 5 and audit.spans["no_drive"] > audit.spans["predicted"]
     both = pooled([audit, audit])
     assert both.sums["model"]["rotation"].n == 2 * audit.sums["model"]["rotation"].n
 

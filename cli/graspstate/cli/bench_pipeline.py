@@ -9,7 +9,7 @@ waits. A rate other than the recording's gets the recorded motion at its own spe
 (:func:`resampled`): a hand publishing at 1 kHz moves as fast as one publishing at 200 Hz, so
 every rate plays the same seconds of the grasp and each fusion step (at the configured rate in
 sensor time) sees the same motion. Until 2026-12-24 the 1 kHz row re-stamped the recorded
-states 1 ms apart instead, the grasp played five times as fast (docs/results.md).
+states 1 ms apart instead: the whole recording played five times as fast (docs/results.md).
 
 Reported per rate: median, p99 and max latency (ms) to the first estimate of each stamp (for a
 fusion step, the interim one the fusion service publishes at once:
@@ -54,26 +54,18 @@ def _free_port() -> int:
 
 def resampled(jss: list[messages.JointState], rate_hz: float, n: int,
               t0_ns: int) -> list[messages.JointState]:
-    """``n`` joint states ``1 / rate_hz`` apart from ``t0_ns``, positions and torques linearly
-    interpolated in the recorded ones' time (from the first recorded stamp; held after the last).
-    """
-    t_rec = np.array([js.stamp_ns for js in jss], dtype=float)
-    t_rec -= t_rec[0]
-    q = np.array([js.q_rad for js in jss])
-    tau = None if jss[0].tau_Nm is None else np.array([js.tau_Nm for js in jss])
-    t = np.arange(n) * (1e9 / rate_hz)
-    i = np.clip(np.searchsorted(t_rec, t, side="right") - 1, 0, len(jss) - 2)
-    w = np.clip((t - t_rec[i]) / np.maximum(t_rec[i + 1] - t_rec[i], 1.0), 0.0, 1.0)[:, None]
+    """The first ``n`` joint states of the recorded ones resampled at ``rate_hz``
+    (:func:`graspstate.cli.bench.upsampled`: positions and torques interpolated in the recorded
+    time), numbered from 0 and stamped from ``t0_ns`` on."""
+    from graspstate.cli.bench import upsampled
 
-    def at(a: NDArray[np.float64]) -> NDArray[np.float64]:
-        return (1.0 - w) * a[i] + w * a[i + 1]
-
-    qs, taus = at(q), None if tau is None else at(tau)
+    out = upsampled(jss, rate_hz)[:n]
+    if len(out) < n:
+        raise ValueError(f"resampled: {n} states asked, the recording gives {len(out)} at "
+                         f"{rate_hz:g} Hz")
     period_ns = round(1e9 / rate_hz)
-    return [messages.JointState(stamp_ns=t0_ns + k * period_ns, seq=k, names=jss[0].names,
-                                q_rad=qs[k].tolist(),
-                                tau_Nm=None if taus is None else taus[k].tolist())
-            for k in range(n)]
+    return [msgspec.structs.replace(js, stamp_ns=t0_ns + k * period_ns, seq=k)
+            for k, js in enumerate(out)]
 
 
 def pipeline_latency(recording: Path, rates_hz: tuple[float, ...] = (200.0, 1000.0),
@@ -125,8 +117,9 @@ def _stop(procs: list[Any]) -> None:
 def _one_rate(router: zenoh.Session, scene: messages.SceneInit, jss: list[Any], rate_hz: float,
               seconds: float, run: int) -> dict[str, Any]:
     period_ns = round(1e9 / rate_hz)
-    span_s = (jss[-1].stamp_ns - jss[0].stamp_ns) * 1e-9
-    n = int(min(seconds, span_s) * rate_hz)
+    # every state of the recording's span at this rate, or the first `seconds` of them
+    span_ns = jss[-1].stamp_ns - jss[0].stamp_ns
+    n = min(span_ns // round(1e9 / rate_hz) + 1, round(seconds * rate_hz))
     t0_ns = scene.stamp_ns + run * 10**12  # a new run per rate: a SceneInit with its own stamp
     sent_at: dict[int, float] = {}
     first: dict[int, float] = {}  # stamp -> arrival of its first estimate (interim or final)

@@ -12,11 +12,17 @@ This audit compares such predicted motions with the simulator's true ones, over 
   object model at the true pose and the true joints, ``d < touch_distance_m``);
 - ``estimator``: the motion the estimator of ``mode`` predicts, from the shipped initial
   estimate: the sum of its predicted-only steps between two fusion steps (its own contacts at its
-  own estimate, measured joints), against the true motion over the same stamps. Its spans are
-  also counted by why they moved the object or not (:attr:`PredictionAudit.spans`):
-  ``no_drive`` (fewer than ``predict_min_chains`` fingers press the estimate), ``squeezed``
-  (contacts, but the squeeze test, ``predict_max_residual``, stopped every step) or
+  own estimate, measured joints), against the true motion over the same stamps (the truth
+  interpolated there, :func:`pose_at`). Its spans are also counted by why they moved the object
+  or not (:attr:`PredictionAudit.spans`): ``no_drive`` (fewer than ``predict_min_chains``
+  fingers press the estimate), ``squeezed`` (driving contacts, but no step moved the object:
+  the squeeze test, ``predict_max_residual``, stopped each, or the joints stood still) or
   ``predicted``.
+
+The first two kinds score only the intervals in which the simulator reports a contact, and
+apply no gate (fingers, squeeze test): they measure Eq. 7 and the contact rule, not the
+estimator's use of them. Without a fusion rate (``update_rate_hz`` null) the intervals are
+1/25 s and the estimator has no predicted-only spans.
 
 Per kind and per part (translation of the object origin in P, m; rotation vector in P, rad),
 pooled over intervals: ``cos`` (the sums' cosine, 1 = same direction), ``gain`` (the regression of
@@ -196,53 +202,73 @@ def _audit_truth(out: PredictionAudit, gts: list[GroundTruth], hand: HandModel,
             out.sums[kind]["rotation"].add(twist[3:] * dt, dr)
 
 
+def pose_at(stamps_ns: NDArray[np.int64], X: F64, stamp_ns: int) -> F64 | None:
+    """The pose at ``stamp_ns`` between samples ``X`` (k, 4, 4) stamped ``stamps_ns`` (sorted):
+    the position interpolated linearly, the rotation along the geodesic; None outside them."""
+    if not stamps_ns[0] <= stamp_ns <= stamps_ns[-1]:
+        return None
+    b = int(np.searchsorted(stamps_ns, stamp_ns))
+    if stamps_ns[b] == stamp_ns:
+        return X[b]
+    a = b - 1
+    w = (stamp_ns - stamps_ns[a]) / (stamps_ns[b] - stamps_ns[a])
+    out = np.eye(4)
+    out[:3, 3] = (1.0 - w) * X[a, :3, 3] + w * X[b, :3, 3]
+    R_a = X[a, :3, :3]
+    out[:3, :3] = R_a @ fr.so3_exp(w * fr.so3_log(R_a.T @ X[b, :3, :3]))
+    return out
+
+
+@dataclass(slots=True)
+class _Span:
+    """The predicted-only steps between two fusion steps: stamps, summed motion, and whether
+    driving contacts were set (the drive changes only at a fusion step)."""
+
+    start_ns: int
+    end_ns: int
+    dp: F64
+    dr: F64
+    driven: bool
+
+
 def _audit_estimator(out: PredictionAudit, scene: SceneInit, gts: list[GroundTruth],
                      jss: list[JointState], hand: HandModel, obj: ObjectModel, cfg: EkfConfig,
                      mode: Mode, min_motion_m: float) -> None:
-    gt_t = np.array([g.stamp_ns for g in gts])
+    gt_t = np.array([g.stamp_ns for g in gts], dtype=np.int64)
+    gt_X = np.array([g.X_PO.matrix() for g in gts])
+    filt = GraspEKF(hand, obj, scene, mode, cfg, contact_messages=False)
 
-    def truth_at(stamp_ns: int) -> F64 | None:
-        k = int(np.clip(np.searchsorted(gt_t, stamp_ns), 0, len(gts) - 1))
-        best = min((k - 1, k), key=lambda m: abs(int(gt_t[m]) - stamp_ns) if m >= 0 else 1 << 62)
-        if abs(int(gt_t[best]) - stamp_ns) > 5_000_000:  # no truth within 5 ms
-            return None
-        return gts[best].X_PO.matrix()
+    def close(span: _Span | None) -> None:
+        if span is None:
+            return
+        X_a, X_b = pose_at(gt_t, gt_X, span.start_ns), pose_at(gt_t, gt_X, span.end_ns)
+        if X_a is None or X_b is None:
+            return
+        dp, dr = motion(X_a, X_b)
+        if np.linalg.norm(dp) < min_motion_m:
+            return
+        out.sums["estimator"]["translation"].add(span.dp, dp)
+        out.sums["estimator"]["rotation"].add(span.dr, dr)
+        still = not (span.dp.any() or span.dr.any())
+        out.spans["no_drive" if not span.driven else "squeezed" if still else "predicted"] += 1
 
-    filt = GraspEKF(hand, obj, scene, mode, cfg)
-    span: list[int] = []  # stamps of a run of predicted-only steps: [start, end]
-    moved = [np.zeros(3), np.zeros(3)]
-    driven = [False]  # the span had driving contacts
-
-    def close_span() -> None:
-        if len(span) == 2:
-            X_a, X_b = truth_at(span[0]), truth_at(span[1])
-            if X_a is not None and X_b is not None:
-                dp, dr = motion(X_a, X_b)
-                if np.linalg.norm(dp) >= min_motion_m:
-                    out.sums["estimator"]["translation"].add(moved[0].copy(), dp)
-                    out.sums["estimator"]["rotation"].add(moved[1].copy(), dr)
-                    still = not (moved[0].any() or moved[1].any())
-                    why = "no_drive" if not driven[0] else "squeezed" if still else "predicted"
-                    out.spans[why] += 1
-        span.clear()
-        moved[0][:] = 0.0
-        moved[1][:] = 0.0
-
+    span: _Span | None = None
     for js in jss:
         before = filt.state
         est = filt.step(js)
         after = filt.state
         if est is None or before is None or after is None:
             continue
-        if "predicted" not in est.flags:
-            close_span()
+        if "predicted" not in est.flags:  # a fusion step ends the span before it
+            close(span)
+            span = None
             continue
         dp, dr = motion(before.X_PO, after.X_PO)
-        moved[0] += dp
-        moved[1] += dr
-        driven[0] = filt.drive is not None
-        span[:] = [span[0] if span else before.stamp_ns, after.stamp_ns]
-    close_span()
+        if span is None:  # starts at the fusion step's posterior
+            span = _Span(before.stamp_ns, after.stamp_ns, dp, dr, filt.drive is not None)
+        else:
+            span.end_ns, span.dp, span.dr = after.stamp_ns, span.dp + dp, span.dr + dr
+    close(span)
 
 
 def format_audits(audits: list[PredictionAudit]) -> list[str]:
