@@ -119,7 +119,7 @@ def _one_rate(router: zenoh.Session, scene: messages.SceneInit, jss: list[Any], 
     period_ns = round(1e9 / rate_hz)
     # every state of the recording's span at this rate, or the first `seconds` of them
     span_ns = jss[-1].stamp_ns - jss[0].stamp_ns
-    n = min(span_ns // round(1e9 / rate_hz) + 1, round(seconds * rate_hz))
+    n = min(span_ns // period_ns + 1, round(seconds * rate_hz))
     t0_ns = scene.stamp_ns + run * 10**12  # a new run per rate: a SceneInit with its own stamp
     sent_at: dict[int, float] = {}
     first: dict[int, float] = {}  # stamp -> arrival of its first estimate (interim or final)
