@@ -337,3 +337,40 @@ def test_bridge_draws_the_services_contacts_and_features() -> None:
     assert decoded["/scene/contacts/kinematics"]["entities"][0]["arrows"]
     (points,) = decoded["/camera/main/features"]["points"]
     assert [(p["x"], p["y"]) for p in points["points"]] == [(320.5, 240.25)]
+
+
+def _latest_state(bridge: Bridge) -> tuple[Any, ...]:
+    """What the snapshot draws from: each mode's estimate (in the Bridge's order), the truth, the
+    cameras and the object."""
+    return (list(bridge.estimates.items()), bridge.truth, dict(bridge.cameras),
+            None if bridge.obj is None else bridge.obj.name)
+
+
+def test_the_last_message_of_each_key_leaves_the_bridge_as_the_whole_stream(
+        tmp_path: Path) -> None:
+    """The snapshot feeds a Bridge only the last message of each key (and of each mode's
+    estimates, several modes on one key as a live pipeline records them): the latest state it
+    draws from equals that of the Bridge fed the whole stream, and the file scan decodes the
+    same estimates as the full read."""
+    ests = offline.run_estimates(KETCHUP, DEFAULT_MODES, duration_s=1.5)
+    end = offline.end_ns(RecordingReader(KETCHUP), 1.2)
+    assert end is not None
+    whole = Bridge()
+    for item in offline.merged(KETCHUP, ests, end):
+        whole.on_message(item.key, item.message)
+    last = Bridge()
+    for item in [*offline.latest_recorded(KETCHUP, end),
+                 *(offline.Item(e.stamp_ns, k, e) for k, e in offline.latest_estimates(
+                     (k, e) for k, e in ests if e.stamp_ns <= end))]:
+        last.on_message(item.key, item.message)
+    assert len(whole.estimates) == len(DEFAULT_MODES) and whole.truth is not None
+    assert whole.cameras
+    assert _latest_state(last) == _latest_state(whole)
+    path = tmp_path / "live.mcap"  # every mode on one key, as a recorded pipeline has them
+    with RecordingWriter(path) as w:
+        for _, est in ests:
+            w.write("graspstate/fusion/estimate", est)
+    full = offline.latest_estimates(offline.read_estimates(path, end))
+    assert offline.read_latest_estimates(path, end) == full
+    newest = {e.mode: e.stamp_ns for _, e in ests if e.stamp_ns <= end}
+    assert {e.mode: e.stamp_ns for _, e in full} == newest and len(newest) == len(DEFAULT_MODES)

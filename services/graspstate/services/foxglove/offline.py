@@ -11,15 +11,17 @@ Times are the messages' ``stamp_ns`` (robot clock, ns).
 from __future__ import annotations
 
 import heapq
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+
+import msgspec
 
 from graspstate.common.estimation.config import EkfConfig
 from graspstate.common.estimation.estimator import Mode
 from graspstate.common.evaluation import estimate_key, evaluate_recording, find_key
-from graspstate.common.messages import GraspEstimate, Message
-from graspstate.common.recording import RecordingError, RecordingReader
+from graspstate.common.messages import GraspEstimate, Message, decode
+from graspstate.common.recording import RecordedMessage, RecordingError, RecordingReader
 from graspstate.services.foxglove.core import message_type
 
 Estimates = list[tuple[str, GraspEstimate]]  # (key NS/eval/<mode>/estimate, estimate)
@@ -89,5 +91,80 @@ def merged(path: Path | str, estimates: Estimates, end: int | None = None,
     return heapq.merge(recorded, ests, key=lambda it: it.stamp_ns)
 
 
-__all__ = ["Estimates", "Item", "end_ns", "estimate_keys", "merged", "read_estimates",
-           "run_estimates"]
+class _EstimateMode(msgspec.Struct):
+    """The one field of a GraspEstimate that the scans below read of every estimate."""
+
+    mode: str
+
+
+_mode_of = msgspec.msgpack.Decoder(_EstimateMode)
+
+
+def _last_of_each(reader: RecordingReader, keys: list[str],
+                  end: int | None) -> dict[tuple[str, str], RecordedMessage]:
+    """The last record up to ``end`` ns of each key and, on an estimate key, of each mode on it
+    (the mode is ``""`` for other keys), in the order in which each first appears."""
+    last: dict[tuple[str, str], RecordedMessage] = {}
+    for rec in reader.messages(keys=keys, end_ns=end, decode=False):
+        mode = ""
+        if message_type(rec.key) is GraspEstimate:
+            try:
+                mode = _mode_of.decode(rec.data).mode
+            except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+                raise RecordingError(f"{reader.path}: key `{rec.key}` at {rec.stamp_ns} ns: "
+                                     f"{exc}") from None
+        # time order, equal times in file order: the last one wins; a dict keeps the place of
+        # the first insertion
+        last[(rec.key, mode)] = rec
+    return last
+
+
+def _decoded(path: Path | str, rec: RecordedMessage) -> Message:
+    kind = message_type(rec.key)
+    assert kind is not None
+    try:
+        return decode(kind, rec.data)
+    except ValueError as exc:
+        raise RecordingError(f"{path}: key `{rec.key}` at {rec.stamp_ns} ns: {exc}") from None
+
+
+def latest_recorded(path: Path | str, end: int | None = None) -> list[Item]:
+    """The last message up to ``end`` ns of each key of known type of ``path`` (of each mode, on
+    an estimate key): the messages in time order, then the estimates in the order in which their
+    modes first appear. Fed to a Bridge, they leave its latest-state fields (estimates per mode,
+    truth, cameras, joints, models) as :func:`merged` would, decoding one message per key."""
+    reader = RecordingReader(path)
+    keys = [c.key for c in reader.channels() if message_type(c.key) is not None]
+    last = _last_of_each(reader, keys, end)
+    others = sorted((r for (_, mode), r in last.items() if not mode), key=lambda r: r.stamp_ns)
+    ests = [r for (_, mode), r in last.items() if mode]
+    return [Item(r.stamp_ns, r.key, _decoded(path, r)) for r in [*others, *ests]]
+
+
+def latest_estimates(estimates: Iterable[tuple[str, GraspEstimate]]) -> Estimates:
+    """The last estimate of each (key, mode) of a time-ordered stream, in the order in which the
+    modes first appear (the order in which a Bridge fed the whole stream lists them)."""
+    last: dict[tuple[str, str], tuple[str, GraspEstimate]] = {}
+    for key, est in estimates:
+        last[(key, est.mode)] = (key, est)
+    return list(last.values())
+
+
+def read_latest_estimates(path: Path | str, end: int | None = None) -> Estimates:
+    """:func:`latest_estimates` of :func:`read_estimates` (same arguments, same errors), decoding
+    in full only the estimates it returns."""
+    reader = RecordingReader(path)
+    keys = estimate_keys(reader)
+    if not keys:
+        raise RecordingError(f"{path}: no estimate channels (NS/eval/<mode>/estimate, "
+                             "NS/fusion/estimate)")
+    out: Estimates = []
+    for rec in _last_of_each(reader, keys, end).values():
+        est = _decoded(path, rec)
+        assert isinstance(est, GraspEstimate)
+        out.append((rec.key, est))
+    return out
+
+
+__all__ = ["Estimates", "Item", "end_ns", "estimate_keys", "latest_estimates", "latest_recorded",
+           "merged", "read_estimates", "read_latest_estimates", "run_estimates"]

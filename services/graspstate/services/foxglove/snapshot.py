@@ -1,9 +1,10 @@
 """A camera frame with the Foxglove overlays, as a PNG: what the Image panel shows.
 
 ``python -m graspstate.services.foxglove.snapshot R.mcap --out FRAME.png [--time S]`` runs the
-in-process evaluation over the first S seconds (default 10) of the recording, feeds the
-recording and the estimates through the same :class:`~graspstate.services.foxglove.core.Bridge`
-the service and ``graspstate export`` use, and draws on the last camera image at or before S:
+in-process evaluation over the first S seconds (default 10) of the recording, feeds the last
+message of each of the recording's keys and each mode's last estimate up to S through the same
+:class:`~graspstate.services.foxglove.core.Bridge` the service and ``graspstate export`` use
+(what is drawn reads only its latest state), and draws on the last camera image at or before S:
 the detected AprilTags (corner loop, corner 0 dotted, id), the projected convex outline of the
 object at each estimate (its mode's colour) and at the truth (green). The caption gives the
 scenario, the time and each mode's position / rotation error against the truth (mm, deg).
@@ -44,14 +45,18 @@ def snapshot(path: Path | str, time_s: float = 10.0,
     if offline.estimate_keys(reader):
         estimates: offline.Estimates = []
     elif estimates_file is not None:
-        estimates = offline.read_estimates(estimates_file, cut)
+        estimates = offline.read_latest_estimates(estimates_file, cut)
     else:
-        estimates = offline.run_estimates(path, modes, duration_s=time_s)
+        estimates = offline.latest_estimates(
+            offline.run_estimates(path, modes, duration_s=time_s))
+    # What is drawn reads only the Bridge's latest state (each mode's estimate, the truth, the
+    # camera, the models): the last message of each key is enough, not the whole stream.
     bridge = Bridge()  # no tag detection on the images before the one drawn
     last: tuple[str, Image] | None = None
     scenario = Path(path).stem
     truth: GroundTruth | None = None
-    for item in offline.merged(path, estimates, cut):
+    for item in [*offline.latest_recorded(path, cut),
+                 *(offline.Item(e.stamp_ns, k, e) for k, e in estimates)]:
         msg = item.message
         if isinstance(msg, Image):
             last = (item.key, msg)
