@@ -1,11 +1,11 @@
-"""CameraInfos: the camera at a stamp, late and restarted clocks, a new run's start."""
+"""CameraInfos: the camera at a stamp, late and restarted clocks, a new run's start; InfoPairing."""
 
 from __future__ import annotations
 
 import msgspec
 
 from graspstate.common.messages import CameraInfo, example
-from graspstate.common.vision.camera_infos import CameraInfos
+from graspstate.common.vision.camera_infos import CameraInfos, InfoPairing
 
 CAM = "graspstate/camera"
 
@@ -46,3 +46,28 @@ def test_history_is_bounded_and_a_new_run_keeps_only_its_own_infos() -> None:
     assert infos.camera(CAM, round(4.45e9)) is None and infos.camera(CAM, round(4.9e9))
     infos.keep_since(round(10e9))
     assert len(infos) == 0
+
+
+def test_pairing_waits_for_an_items_own_info_only_while_infos_come_per_image() -> None:
+    """A driver publishing one info per image at its stamp: an image that overtook its info
+    waits for it (and then finds it); one publishing the info once: images never wait."""
+    infos, pairing = CameraInfos(), InfoPairing()
+    infos.add(CAM, info(1.0))
+    assert not pairing.wait(infos, CAM, round(1.0e9))  # the first item does not wait
+    pairing.used(infos, CAM, round(1.0e9))  # and found an info at its very stamp
+    assert pairing.wait(infos, CAM, round(1.1e9))  # its info is on its way
+    infos.add(CAM, info(1.1, 510.0))
+    assert not pairing.wait(infos, CAM, round(1.1e9))
+    assert infos.camera(CAM, round(1.1e9)).K[0, 0] == 510.0  # type: ignore[union-attr]
+    pairing.used(infos, CAM, round(1.1e9))
+    static, once = CameraInfos(), InfoPairing()  # a fixed camera: one info at the start
+    static.add(CAM, info(0.5))
+    for t in (1.0, 1.1, 1.2):
+        assert not once.wait(static, CAM, round(t * 1e9))
+        once.used(static, CAM, round(t * 1e9))
+    # an info lost in transit: the item goes on once a later info has come
+    pairing.used(infos, CAM, round(1.1e9))
+    infos.add(CAM, info(1.3))
+    assert not pairing.wait(infos, CAM, round(1.2e9))
+    pairing.used(infos, CAM, round(1.2e9))  # no info at 1.2: not paired any more
+    assert not pairing.wait(infos, CAM, round(1.4e9))

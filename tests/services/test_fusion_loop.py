@@ -35,7 +35,9 @@ class StandInShell:
         self.published: list[messages.GraspEstimate] = []
         self.handled_log: list[tuple[str, int, str | None]] = []
 
-    def inputs(self) -> Iterator[Input]:
+    held_queries = 0  # no view queryable here
+
+    def inputs(self, idle: Any = None) -> Iterator[Input]:
         while True:
             item = self.queue.get(timeout=30.0)
             if item.key == STOP:

@@ -25,7 +25,7 @@ from graspstate.common.estimation.config import EkfConfig
 from graspstate.common.estimation.contacts import Keep
 from graspstate.common.estimation.estimator import GraspEKF, Mode
 from graspstate.common.estimation.torque import infer_torque_contacts
-from graspstate.common.evaluation import load_models
+from graspstate.common.evaluation import evaluate_recording, load_models
 from graspstate.common.recording import RecordingReader
 from graspstate.common.vision.recorded_features import tag_feature_sets
 from graspstate.services.fusion.remote_contacts import RemoteContacts
@@ -410,7 +410,8 @@ def test_extracted_features_render_the_view_fusion_answers(pipeline: Pipeline,
                                                            tmp_path: Path) -> None:
     """vision --sources extracted asks fusion for the estimate at each image's capture time,
     renders it, matches the real image against it and publishes the sets, which fusion fuses
-    (water: the cap and the label give extracted features; ketchup's print does not)."""
+    (water: the cap and the label give extracted features; ketchup's print does not): the same
+    estimates as the in-process path."""
     from graspstate.cli.demo_pipeline import play_recording
 
     ep = pipeline.endpoint
@@ -443,9 +444,27 @@ def test_extracted_features_render_the_view_fusion_answers(pipeline: Pipeline,
                    if k != "source_not_fused"}  # (the fixture's AprilTag sets, same key)
     assert not turned_away, turned_away
     res = {r.mode: r for r in result.results}["joints+torque+features"]  # (others: fixture's)
-    # an estimate at every joint state; its accuracy depends on the views, i.e. on timing
-    # (docs/results.md, Pipeline issue), so only its sanity is asserted here
-    assert res.steps == 1201 and 0.0 <= res.terminal_pos_err_mm < 50.0
+    assert res.steps == 1201
+    # Each view waited for the joint states and the sets before it (FusionCore.view_ready), and
+    # each image and set for its own camera info (InfoPairing): the views, the sets and so every
+    # estimate are those of the in-process path with each set handed over at its capture (no
+    # emulated latency), to the last bit, whatever the processes' timing.
+    assert "query_not_ready" not in last["fusion-x"].rejected
+    offline: dict[int, messages.GraspEstimate] = {}
+    evaluate_recording(REPO / "recordings" / "water.mcap", [Mode.JOINTS_TORQUE_FEATURES],
+                       duration_s=6.0, vision_latency_ms=0.0,
+                       sink=lambda _m, est: offline.setdefault(est.stamp_ns, est))
+    published: dict[int, messages.GraspEstimate] = {}
+    for rec in RecordingReader(tmp_path / "water-pipeline.mcap").messages(
+            keys=[f"{NS}/eval/joints+torque+features/estimate"]):
+        assert isinstance(rec.message, messages.GraspEstimate)
+        published[rec.stamp_ns] = rec.message  # the last one of a stamp counts
+    assert sorted(published) == sorted(offline)
+    assert published[max(published)].feature_sets_fused >= 5
+    for stamp, est in offline.items():
+        got = published[stamp]
+        assert (got.X_PO, got.pose_covariance, got.bias_rad) == (
+            est.X_PO, est.pose_covariance, est.bias_rad), f"estimate at {stamp} ns"
 
 
 class _RecordingQueriers:

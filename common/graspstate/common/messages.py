@@ -32,7 +32,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from graspstate.common import frames
 
-SCHEMA_VERSION = 2  # what this build writes; 1: every build before 2026-12-23
+SCHEMA_VERSION = 3  # what this build writes; 1: every build before 2026-12-23
 OLDEST_READ_SCHEMA_VERSION = 1  # the oldest version this build reads
 
 
@@ -566,9 +566,24 @@ class TorqueForces(Message, tag="TorqueForces"):
         _finite("forces_N", self.forces_N)
 
 
+class FeatureSetRef(msgspec.Struct, forbid_unknown_fields=True):
+    """Names one published :class:`FeatureSet`: its source, camera and capture stamp (ns)."""
+
+    source: str
+    camera: str
+    stamp_ns: int
+
+    def __post_init__(self) -> None:
+        _int("stamp_ns", self.stamp_ns)
+
+
 class ViewQuery(Message, tag="ViewQuery"):
     """Vision asks fusion what to render for an image captured at ``stamp_ns``. Reply:
-    :class:`EstimateView`."""
+    :class:`EstimateView`. ``after``: the last feature set of each source the asking stage
+    published in this run; fusion answers once it has them (those of the sources it fuses) and
+    its joint states have reached ``stamp_ns``, so that the view does not depend on timing."""
+
+    after: list[FeatureSetRef] = []
 
 
 class EstimateView(Message, tag="EstimateView"):
@@ -783,7 +798,8 @@ def example(kind: type[M], stamp_ns: int = 1_000_000_000, seq: int = 0) -> M:
             "friction_angle_rad": 0.785, "force_threshold_N": 5.0, "rcond": 1e-3,
         },
         "TorqueForces": {"accepted": [True], "forces_N": [0.0, 0.0, 2.0]},
-        "ViewQuery": {},
+        "ViewQuery": {"after": [FeatureSetRef(source="extracted", camera="graspstate/camera",
+                                              stamp_ns=stamp_ns - 100_000_000)]},
         "EstimateView": {
             "mode": "joints+torque+features", "found": True,
             "X_PO": pose.matrix().ravel().tolist(), "q_rad": [0.1, -0.2],

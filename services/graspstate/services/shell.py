@@ -79,6 +79,21 @@ def add_key_arguments(parser: argparse.ArgumentParser, inputs: dict[str, str],
 
 
 @dataclass(frozen=True, slots=True)
+class _HeldQuery:
+    """A query :meth:`ServiceShell.queryable` holds until ``ready(payload)`` or ``deadline``
+    (``time.perf_counter`` s)."""
+
+    key: str
+    query: zenoh.Query
+    payload: bytes
+    t_recv: float
+    deadline: float
+    answer: Callable[[bytes], bytes]
+    ready: Callable[[bytes], bool]
+    lock: threading.Lock
+
+
+@dataclass(frozen=True, slots=True)
 class Input:
     """One received sample: full key, payload bytes, receive time (``time.perf_counter`` s)."""
 
@@ -161,6 +176,8 @@ class ServiceShell:
         self._last_stamp = 0
         self._unreported = 0
         self._progress_lock = threading.Lock()
+        self._held: list[_HeldQuery] = []  # queries waiting for their ready test (queryable)
+        self._held_lock = threading.Lock()
         self._declared: list[object] = []
         self._session: zenoh.Session | None = None
         self._started = time.monotonic()
@@ -228,10 +245,15 @@ class ServiceShell:
         a subscribed key (use one outside the namespace, e.g. starting with ``@``)."""
         self._queue.put(Input(key, data, time.perf_counter()))
 
-    def queryable(self, suffix: str, answer: Callable[[bytes], bytes]) -> None:
+    def queryable(self, suffix: str, answer: Callable[[bytes], bytes], *,
+                  ready: Callable[[bytes], bool] | None = None, max_wait_s: float = 1.0) -> None:
         """Answer queries on ``NS/suffix``: ``answer(request payload) -> reply payload``, run on
         the Zenoh thread (the answers are pure functions of the request). An exception in
-        ``answer`` becomes an error reply naming it (counted), never a crash."""
+        ``answer`` becomes an error reply naming it (counted), never a crash.
+
+        With ``ready``, a query for which ``ready(payload)`` is false is held and answered by
+        :meth:`answer_held` (the main thread's, after an input) once it is ready, or after
+        ``max_wait_s`` as it stands then (counted under ``rejected`` as ``query_not_ready``)."""
         full = self.key(suffix)
         lock = threading.Lock()  # a core owns workspaces: one answer at a time
 
@@ -240,27 +262,74 @@ class ServiceShell:
             self.counters.receive(full, t)
             payload = query.payload.to_bytes() if query.payload is not None else b""
             try:
+                # the check and the hold under one lock with answer_held's pass: an input
+                # handled between the two cannot leave a ready query waiting
+                with self._held_lock:
+                    if ready is not None and not ready(payload):
+                        self._held.append(_HeldQuery(full, query, payload, t, t + max_wait_s,
+                                                     answer, ready, lock))
+                        return
                 with lock:
                     reply = answer(payload)
             except (ValueError, messages.MessageError) as exc:
-                self.counters.reject(type(exc).__name__)
-                log.warning("%s: bad query: %s", full, exc)
-                query.reply_err(str(exc))
+                self._reply_error(full, query, exc)
                 return
-            query.reply(full, reply, encoding=transport.ENCODING)
-            self.counters.send(full)
-            self.counters.latency(time.perf_counter() - t)
+            self._reply(full, query, reply, t)
 
         self._declared.append(self.session.declare_queryable(full, on_query))
 
+    def answer_held(self, now: float | None = None) -> None:
+        """Answer the held queries that are ready now, or waited ``max_wait_s`` (main thread;
+        see :meth:`queryable`)."""
+        now = time.perf_counter() if now is None else now
+        with self._held_lock:
+            keep: list[_HeldQuery] = []
+            for h in self._held:
+                try:
+                    late = now >= h.deadline
+                    if not late and not h.ready(h.payload):
+                        keep.append(h)
+                        continue
+                    with h.lock:
+                        reply = h.answer(h.payload)
+                except (ValueError, messages.MessageError) as exc:
+                    self._reply_error(h.key, h.query, exc)
+                else:
+                    if late:
+                        self.counters.reject("query_not_ready")
+                        log.warning("%s: answered after %.2f s without waiting further",
+                                    h.key, now - h.t_recv)
+                    self._reply(h.key, h.query, reply, h.t_recv)
+                h.query.drop()  # the final reply: the querier stops waiting
+            self._held = keep
+
+    @property
+    def held_queries(self) -> int:
+        """Queries held by :meth:`queryable`'s ``ready`` test."""
+        return len(self._held)
+
+    def _reply(self, key: str, query: zenoh.Query, reply: bytes, t_recv: float) -> None:
+        query.reply(key, reply, encoding=transport.ENCODING)
+        self.counters.send(key)
+        self.counters.latency(time.perf_counter() - t_recv)
+
+    def _reply_error(self, key: str, query: zenoh.Query, exc: Exception) -> None:
+        self.counters.reject(type(exc).__name__)
+        log.warning("%s: bad query: %s", key, exc)
+        query.reply_err(str(exc))
+
     # --- the loop ---------------------------------------------------------------------------
-    def inputs(self, poll_s: float = 0.1) -> Iterator[Input]:
-        """The queued inputs in arrival order, until shutdown (declares the token first)."""
+    def inputs(self, poll_s: float = 0.1,
+               idle: Callable[[], None] | None = None) -> Iterator[Input]:
+        """The queued inputs in arrival order, until shutdown (declares the token first);
+        ``idle()`` runs on the main thread every ``poll_s`` without input."""
         with self._serving():
             while not self.flag.is_set():
                 try:
                     item = self._queue.get(timeout=poll_s)
                 except queue.Empty:
+                    if idle is not None:
+                        idle()
                     continue
                 yield item
 

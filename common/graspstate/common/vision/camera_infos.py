@@ -4,6 +4,10 @@ as it was at its capture stamp (the camera may move in the palm frame P).
 Camera ids are image keys without their last chunk (``graspstate/camera``). Infos older than
 ``history_s`` behind the newest of their camera are forgotten (the last one before the horizon is
 kept, so that a stamp inside the history always finds one).
+
+A driver may publish one info per image, at the image's stamp (a moving camera), on another key:
+the image may then arrive before its info. :class:`InfoPairing` tells a consumer when to wait
+for it, so that each image (or feature set) is paired with its own info whatever the timing.
 """
 
 from __future__ import annotations
@@ -45,6 +49,16 @@ class CameraInfos:
         infos = self._infos.get(camera_id)
         return infos[-1] if infos else None
 
+    def has_stamp(self, camera_id: str, stamp_ns: int) -> bool:
+        """Whether an info of ``camera_id`` is stamped exactly ``stamp_ns``."""
+        return any(info.stamp_ns == stamp_ns for info in self._infos.get(camera_id, ()))
+
+    def settled(self, camera_id: str, stamp_ns: int) -> bool:
+        """Whether an info at or after ``stamp_ns`` has arrived: the info in force at the stamp
+        cannot change any more."""
+        newest = self.newest(camera_id)
+        return newest is not None and newest.stamp_ns >= stamp_ns
+
     def camera(self, camera_id: str, stamp_ns: int) -> PinholeCamera | None:
         """The camera ``camera_id`` (``""``: the only one) as its latest info at or before
         ``stamp_ns`` describes it; None without such an info."""
@@ -62,3 +76,25 @@ class CameraInfos:
         new run may have arrived before its SceneInit)."""
         kept = {c: deque(i for i in q if i.stamp_ns >= stamp_ns) for c, q in self._infos.items()}
         self._infos = {c: q for c, q in kept.items() if q}
+
+
+class InfoPairing:
+    """Per camera, whether its infos come one per image at the image's stamp (learned from the
+    last item paired). While they do, an item (image or feature set) stamped after the camera's
+    newest info waits for an info at or after its stamp (:meth:`wait`); once an item finds no
+    info at its exact stamp (a driver that publishes the info once, or rarely), items go on with
+    the latest info before them. The first item of a camera does not wait."""
+
+    def __init__(self) -> None:
+        self._paired: dict[str, bool] = {}
+
+    def wait(self, infos: CameraInfos, camera_id: str, stamp_ns: int) -> bool:
+        """Whether the item at ``stamp_ns`` should wait for its camera's info."""
+        return self._paired.get(camera_id, False) and not infos.settled(camera_id, stamp_ns)
+
+    def used(self, infos: CameraInfos, camera_id: str, stamp_ns: int) -> None:
+        """The item at ``stamp_ns`` was paired with the camera's info in force then."""
+        self._paired[camera_id] = infos.has_stamp(camera_id, stamp_ns)
+
+    def reset(self) -> None:
+        self._paired.clear()

@@ -13,10 +13,19 @@ No Zenoh here (the service wraps it). What the core adds to
   with its camera's info at or before the set's stamp (the camera may move in P).
 - **feature sets ahead of the joints**: a set stamped after the newest joint state (the vision
   PC's clock ahead, the joint link slower) waits, up to ``pending_s``, until a joint state at or
-  after its stamp arrives, and is then fused at its stamp. So every set is fused at its capture
-  time whatever the arrival order, and the final estimates do not depend on process timing.
+  after its stamp arrives, and is then fused at its stamp; while its camera's infos come one per
+  image, it also waits for the info of its stamp
+  (:class:`~graspstate.common.vision.camera_infos.InfoPairing`). So every set is fused at its
+  capture time with its own camera, whatever the arrival order, and the final estimates do not
+  depend on process timing.
 - **corrected estimates**: a set fused by rollback re-runs the later joint states; their new
   estimates come back flagged ``corrected``, for the service to re-publish.
+- **final views**: a :class:`~graspstate.common.messages.ViewQuery` is answered once the view is
+  final (:meth:`FusionCore.view_ready`): the joint states have reached the image's stamp and
+  every feature set the query names (``after``: the asking stage's last set of each source it
+  published) has been handled. The history at the stamp then holds every earlier set of those
+  sources, as the offline evaluation's does when the image is processed, so a replay renders the
+  same views whatever the timing.
 
 Every ``on_*`` returns a :class:`Handled`: the estimates to publish and, if the input was not
 used, the reason (the service counts it).
@@ -39,6 +48,7 @@ from graspstate.common.messages import (
     CameraInfo,
     EstimateView,
     FeatureSet,
+    FeatureSetRef,
     GraspEstimate,
     JointState,
     SceneInit,
@@ -48,10 +58,11 @@ from graspstate.common.models.hand import HandModel
 from graspstate.common.models.objects import ObjectModel
 from graspstate.common.models.registry import hand_named, object_named
 from graspstate.common.vision.camera import PinholeCamera
-from graspstate.common.vision.camera_infos import CameraInfos
+from graspstate.common.vision.camera_infos import CameraInfos, InfoPairing
 from graspstate.common.vision.pnp import PnpBaseline
 
 ContactsFactory = Callable[[HandModel, ObjectModel, SceneInit], ContactSource]
+HANDLED_KEPT = 256  # feature sets remembered per run for view queries (25 s of a 10 Hz camera)
 
 
 @dataclass(slots=True)
@@ -69,6 +80,10 @@ class _Run:
     obj: ObjectModel
     filter: GraspEKF | PnpBaseline
     newest_js_ns: int | None = None
+    # (source, camera, stamp) of the feature sets handled in this run (fused or turned away,
+    # not waiting), the newest HANDLED_KEPT
+    handled_sets: deque[tuple[str, str, int]] = field(
+        default_factory=lambda: deque(maxlen=HANDLED_KEPT))
 
 
 class FusionCore:
@@ -87,6 +102,7 @@ class FusionCore:
         self.contact_messages = contact_messages
         self.run: _Run | None = None
         self._cameras = CameraInfos(self.config.history_s)
+        self._pairing = InfoPairing()
         self._pending: list[FeatureSet] = []
         self.max_early = 400  # joint states kept while there is no run (2 s at 200 Hz)
         self._early: deque[JointState] = deque(maxlen=self.max_early)
@@ -144,30 +160,51 @@ class FusionCore:
             return Handled(rejected=reason)
         run.newest_js_ns = js.stamp_ns
         out = Handled([est])
-        due = [fs for fs in self._pending if fs.stamp_ns <= js.stamp_ns]
-        if due:
-            self._pending = [fs for fs in self._pending if fs.stamp_ns > js.stamp_ns]
-            for fs in sorted(due, key=lambda f: f.stamp_ns):
-                out.estimates += self._fuse(fs).estimates
+        out.estimates += self._fuse_due()
+        return out
+
+    def _waits(self, fs: FeatureSet) -> bool:
+        """Whether ``fs`` must wait: stamped after the newest joint state, or its camera's own
+        info (camera_infos.InfoPairing) not here yet."""
+        assert self.run is not None
+        newest = self.run.newest_js_ns
+        return (newest is None or fs.stamp_ns > newest
+                or self._pairing.wait(self._cameras, fs.camera, fs.stamp_ns))
+
+    def _fuse_due(self) -> list[GraspEstimate]:
+        """Fuse the waiting sets that need not wait any more, in stamp order; their estimates."""
+        due = [fs for fs in self._pending if not self._waits(fs)]
+        if not due:
+            return []
+        self._pending = [fs for fs in self._pending if fs not in due]
+        out: list[GraspEstimate] = []
+        for fs in sorted(due, key=lambda f: f.stamp_ns):
+            out += self._fuse(fs).estimates
         return out
 
     def on_camera_info(self, camera_id: str, info: CameraInfo) -> Handled:
-        """Keep ``info`` for ``camera_id`` (the image key without its last chunk)."""
-        if self._cameras.add(camera_id, info) or info == self._cameras.newest(camera_id):
+        """Keep ``info`` for ``camera_id`` (the image key without its last chunk); what the sets
+        that waited for it gave."""
+        if self._cameras.add(camera_id, info):
+            return Handled(self._fuse_due() if self.run is not None else [])
+        if info == self._cameras.newest(camera_id):
             return Handled()
         return Handled(rejected="camera_info_out_of_order")
 
     def on_features(self, fs: FeatureSet) -> Handled:
-        """Fuse ``fs`` at its stamp now, or hold it until the joints reach its stamp."""
+        """Fuse ``fs`` at its stamp now, or hold it until the joints reach its stamp and its
+        camera's info for that stamp is here."""
         run = self.run
         if run is None:
             return Handled(rejected="no_scene")
         if fs.source not in self.mode.feature_sources:
+            run.handled_sets.append((fs.source, fs.camera, fs.stamp_ns))
             return Handled(rejected="source_not_fused")
-        if run.newest_js_ns is None or fs.stamp_ns > run.newest_js_ns:
+        if self._waits(fs):
             ahead = run.newest_js_ns is not None and (
                 fs.stamp_ns - run.newest_js_ns > self.pending_s * 1e9)
             if ahead or len(self._pending) >= self.max_pending:
+                run.handled_sets.append((fs.source, fs.camera, fs.stamp_ns))
                 return Handled(rejected="future")
             self._pending.append(fs)
             return Handled()
@@ -175,9 +212,11 @@ class FusionCore:
 
     def _fuse(self, fs: FeatureSet) -> Handled:
         assert self.run is not None
+        self.run.handled_sets.append((fs.source, fs.camera, fs.stamp_ns))
         camera = self.camera_for(fs.camera, fs.stamp_ns)
         if camera is None:
             return Handled(rejected="no_camera_info")
+        self._pairing.used(self._cameras, fs.camera, fs.stamp_ns)
         corrected: list[GraspEstimate] = []
         filt = self.run.filter
         if isinstance(filt, GraspEKF):
@@ -206,6 +245,20 @@ class FusionCore:
         """The camera ``camera_id`` (``""``: the only one) at ``stamp_ns``."""
         return self._cameras.camera(camera_id, stamp_ns)
 
+    def view_ready(self, query: ViewQuery) -> bool:
+        """Whether the view for ``query`` is final (module docstring): no run (the answer is
+        "not found" either way), or the joint states at or past ``query.stamp_ns`` and every set
+        of ``query.after`` of a source this mode fuses handled (or older than the history,
+        where it could not change the view any more)."""
+        run = self.run
+        if run is None or not isinstance(run.filter, GraspEKF):
+            return True
+        if run.newest_js_ns is None or run.newest_js_ns < query.stamp_ns:
+            return False
+        oldest = run.newest_js_ns - round(self.config.history_s * 1e9)
+        return all(_handled(run, ref) or ref.stamp_ns < oldest for ref in query.after
+                   if ref.source in self.mode.feature_sources)
+
     def view(self, query: ViewQuery) -> EstimateView:
         """What to render for an image captured at ``query.stamp_ns``."""
         run = self.run
@@ -222,6 +275,10 @@ class FusionCore:
     def pending(self) -> int:
         """Feature sets waiting for the joints to reach their stamp."""
         return len(self._pending)
+
+
+def _handled(run: _Run, ref: FeatureSetRef) -> bool:
+    return (ref.source, ref.camera, ref.stamp_ns) in run.handled_sets
 
 
 def same_scene(a: SceneInit, b: SceneInit) -> bool:

@@ -8,8 +8,10 @@ Writes: ``fusion/estimate`` (GraspEstimate, ``mode`` = ``--estimator``) at every
 state, and again, flagged ``corrected``, for every joint state a late feature set re-ran (the
 last estimate published for a stamp is the best one). Queryable: ``fusion/view`` answers a
 ViewQuery with the estimate in force at an image's capture time (for the vision service's
-rendered view). Status ``NS/status/<node>``, progress ``NS/progress/<node>``, liveliness
-``NS/health/<node>``.
+rendered view) once that view is final: the joint states have reached the capture time and
+the feature sets the query names have arrived (``--view-wait`` at most;
+:meth:`~graspstate.services.fusion.core.FusionCore.view_ready`). Status
+``NS/status/<node>``, progress ``NS/progress/<node>``, liveliness ``NS/health/<node>``.
 
 Inputs are handled one at a time in arrival order on the main thread
 (:mod:`graspstate.services.shell`); the estimator core is
@@ -79,6 +81,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(predicted) estimate at once for each joint state that arrives "
                              "while one runs, the fused ones after it flagged corrected "
                              "(default: off; measured in docs/results.md, pipeline issue)")
+    parser.add_argument("--view-wait", type=float, default=1.0, metavar="S",
+                        help="how long a view query may wait for the joint states and the "
+                             "feature sets it names before it is answered as things stand "
+                             "(default: %(default)s s; below the vision stage's "
+                             "--query-timeout)")
     add_key_arguments(parser, INPUTS, OUTPUTS)
 
 
@@ -101,6 +108,8 @@ def run(args: argparse.Namespace) -> int:
         config: EkfConfig = args.estimator_config or EkfConfig()
         if not args.query_timeout > 0:
             raise ValueError(f"--query-timeout is {args.query_timeout}, expected > 0")
+        if not args.view_wait >= 0:
+            raise ValueError(f"--view-wait is {args.view_wait}, expected >= 0")
         with ServiceShell(args, "fusion") as shell:
             return _serve(args, shell, mode, config)
     except (ValueError, ShellError) as exc:
@@ -122,13 +131,18 @@ def _serve(args: argparse.Namespace, shell: ServiceShell, mode: Mode, config: Ek
         with lock:
             return messages.encode(core.view(query))
 
+    def view_ready(payload: bytes) -> bool:
+        query = messages.decode(messages.ViewQuery, payload)
+        with lock:
+            return core.view_ready(query)
+
     keys = {name: shell.key(getattr(args, f"input_{name}"))
             for name in ("joint_state", "scene", "camera_info", "features")}
     kinds: dict[str, type[messages.Message]] = {
         keys["joint_state"]: messages.JointState, keys["scene"]: messages.SceneInit,
         keys["camera_info"]: messages.CameraInfo, keys["features"]: messages.FeatureSet}
     estimates = shell.publisher(args.output_estimate, block=True)
-    shell.queryable(args.output_view, answer_view)
+    shell.queryable(args.output_view, answer_view, ready=view_ready, max_wait_s=args.view_wait)
     if not mode.uses_vision:  # no camera input: nothing to subscribe to, nothing to count
         kinds = {k: v for k, v in kinds.items()
                  if v not in (messages.CameraInfo, messages.FeatureSet)}
@@ -169,11 +183,18 @@ class _Loop:
         self.backlog: deque[tuple[Input, messages.Message | None]] = deque()
         self.interim_stamps: set[int] = set()
 
+    def _answer_views(self) -> None:
+        # The view queries waiting for this input (FusionCore.view_ready); not while a step
+        # runs on the worker: it holds the core, and the main thread must stay free.
+        if self.job is None and self.shell.held_queries:
+            self.shell.answer_held()
+
     def run(self) -> None:
         try:
-            for item in self.shell.inputs():
+            for item in self.shell.inputs(idle=self._answer_views):
                 if item.key == self.DONE:
                     self._finish()
+                    self._answer_views()
                     continue
                 msg: messages.Message | None
                 try:
@@ -185,6 +206,7 @@ class _Loop:
                     self._meanwhile(item, msg)
                 else:
                     self._process(item, msg)
+                    self._answer_views()
         finally:
             # Shutting down during a step: its result and the backlog are still published
             # (each input counted once), stepped here without a worker.

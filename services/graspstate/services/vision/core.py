@@ -7,7 +7,9 @@ No Zenoh here (the service wraps it). Per run (a SceneInit names the object and 
   estimate;
 - ``extracted``: contour features matched against a view rendered at the estimate for the
   image's capture time (:class:`~graspstate.common.vision.recorded_features.ContourFeatureSource`);
-  ``view(stamp_ns)`` gives that estimate (the service asks fusion for it).
+  ``view(stamp_ns, after)`` gives that estimate (the service asks fusion for it), ``after``
+  naming the last set of each source published in this run (:class:`FeatureSetRef`): fusion
+  answers once it has them, so the view holds every earlier set, whatever the timing.
 
 :meth:`VisionCore.on_image` returns the sets of one image, in source order, with
 ``FeatureSet.camera`` set to the camera id (the image key without its last chunk); an image
@@ -17,7 +19,7 @@ that gives no feature gives no set (as offline evaluation does).
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import msgspec
@@ -25,10 +27,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from graspstate.common.log import get_logger
-from graspstate.common.messages import CameraInfo, FeatureSet, Image, SceneInit
+from graspstate.common.messages import CameraInfo, FeatureSet, FeatureSetRef, Image, SceneInit
 from graspstate.common.models.registry import hand_named, object_named
 from graspstate.common.vision.camera import PinholeCamera
-from graspstate.common.vision.camera_infos import CameraInfos
+from graspstate.common.vision.camera_infos import CameraInfos, InfoPairing
 from graspstate.common.vision.feature_config import ContourFeatureConfig
 from graspstate.common.vision.pixels import image_pixels
 from graspstate.common.vision.recorded_features import ContourFeatureSource, TimedImage
@@ -36,7 +38,7 @@ from graspstate.common.vision.tag_features import TagFeatureConfig, TagFeatureEx
 
 F64 = NDArray[np.float64]
 log = get_logger("vision.core")
-ViewFn = Callable[[int], "tuple[F64, F64] | None"]
+ViewFn = Callable[[int, list[FeatureSetRef]], "tuple[F64, F64] | None"]
 SOURCES = ("apriltag", "extracted")
 
 
@@ -54,9 +56,10 @@ class _View:
     """Adapts a view function to ContourFeatureSource's ``view_at``."""
 
     fn: ViewFn
+    after: list[FeatureSetRef]
 
     def view_at(self, stamp_ns: int) -> tuple[F64, F64] | None:
-        return self.fn(stamp_ns)
+        return self.fn(stamp_ns, self.after)
 
 
 class VisionCore:
@@ -75,9 +78,11 @@ class VisionCore:
         self._tags: TagFeatureExtractor | None = None
         self._contours: ContourFeatureSource | None = None
         self._infos = CameraInfos(history_s)
+        self._pairing = InfoPairing()
         self.max_waiting = 30
         self._waiting: deque[tuple[str, Image]] = deque(maxlen=self.max_waiting)
         self._seq = 0
+        self._published: dict[str, FeatureSetRef] = {}  # source -> its last set of this run
 
     def close(self) -> None:
         if self._tags is not None:
@@ -93,6 +98,8 @@ class VisionCore:
             return None
         self.close()
         self.scene = None
+        self._published = {}
+        self._pairing.reset()
         try:
             obj = object_named(scene.object_model)
             hand = hand_named(scene.hand_model) if "extracted" in self.sources else None
@@ -108,20 +115,20 @@ class VisionCore:
                                if im.stamp_ns >= scene.stamp_ns), maxlen=self.max_waiting)
         return None
 
-    def on_camera_info(self, camera_id: str, info: CameraInfo) -> list[FeatureSet]:
-        """Keep ``info``; the sets of the images that were waiting for it."""
-        return self.retry() if self._infos.add(camera_id, info) else []
+    def on_camera_info(self, camera_id: str, info: CameraInfo) -> Iterator[FeatureSet]:
+        """Keep ``info``; the sets of the images that were waiting for it (as :meth:`retry`)."""
+        return self.retry() if self._infos.add(camera_id, info) else iter(())
 
-    def retry(self) -> list[FeatureSet]:
-        """Process the waiting images that can be processed now (oldest first)."""
-        out: list[FeatureSet] = []
+    def retry(self) -> Iterator[FeatureSet]:
+        """Process the waiting images that can be processed now (oldest first), lazily: the
+        caller publishes an image's sets before the next image is processed, whose view query
+        names them (module docstring)."""
         waiting, self._waiting = list(self._waiting), deque(maxlen=self.max_waiting)
         for camera_id, image in waiting:
             sets, reason = self.on_image(camera_id, image)
-            out += sets
+            yield from sets
             if reason is not None:
                 log.debug("image %d of %s: %s", image.stamp_ns, camera_id, reason)
-        return out
 
     def camera(self, camera_id: str, stamp_ns: int) -> PinholeCamera | None:
         """The camera as its latest info at or before ``stamp_ns`` describes it."""
@@ -133,12 +140,15 @@ class VisionCore:
         another order than they were sent) waits for them: up to ``max_waiting`` images, the
         oldest dropped first (``no_scene``, ``no_camera_info``)."""
         camera = None if self.scene is None else self.camera(camera_id, image.stamp_ns)
+        if camera is not None and self._pairing.wait(self._infos, camera_id, image.stamp_ns):
+            camera = None  # its own info is on its way (camera_infos.InfoPairing)
         if camera is None:
             dropped = len(self._waiting) == self._waiting.maxlen
             self._waiting.append((camera_id, image))
             if dropped:
                 return [], "no_scene" if self.scene is None else "no_camera_info"
             return [], None
+        self._pairing.used(self._infos, camera_id, image.stamp_ns)
         self._seq += 1
         out: list[FeatureSet] = []
         if self._tags is not None:
@@ -150,7 +160,11 @@ class VisionCore:
             assert self._view is not None
             item = TimedImage(image.stamp_ns, camera, image.stamp_ns,
                               image_pixels(image, gray=True))
-            made = self._contours.features(_View(self._view), item)
+            made = self._contours.features(_View(self._view, list(self._published.values())),
+                                           item)
             if made is not None:
                 out.append(msgspec.structs.replace(made, seq=self._seq, camera=camera_id))
+        # the caller publishes every set returned, in this order
+        self._published.update((fs.source, FeatureSetRef(fs.source, fs.camera, fs.stamp_ns))
+                               for fs in out)
         return out, None

@@ -3,9 +3,11 @@
 Reads (``--input-*``, below the namespace): ``camera/image`` (Image), ``camera/info``
 (CameraInfo), ``scene/init`` (SceneInit: the object whose tags and model to look for). Asks
 (``extracted`` only): ``fusion/view`` for the estimate at each image's capture time, to render
-the virtual view it matches against. Writes: ``vision/features`` (FeatureSet, ``camera`` = the
-image key without its last chunk), one per source that found features in an image, stamped with
-the image's capture time; fusion fuses them there, however late they arrive.
+the virtual view it matches against (naming the last set it published of each source, which
+fusion waits for: the view then does not depend on timing). Writes: ``vision/features``
+(FeatureSet, ``camera`` = the image key without its last chunk), one per source that found
+features in an image, stamped with the image's capture time; fusion fuses them there, however
+late they arrive.
 
 Images are handled in arrival order; when more than ``--max-queue`` wait (extraction slower than
 the camera), the oldest are dropped and counted (``rejected: stale``), so a live pipeline keeps
@@ -66,8 +68,8 @@ def _serve(args: argparse.Namespace, shell: ServiceShell, sources: tuple[str, ..
     view_key = shell.key(args.input_view)
     querier = shell.session.declare_querier(view_key, timeout=args.query_timeout)
 
-    def view(stamp_ns: int) -> tuple[F64, F64] | None:
-        request = messages.encode(messages.ViewQuery(stamp_ns=stamp_ns))
+    def view(stamp_ns: int, after: list[messages.FeatureSetRef]) -> tuple[F64, F64] | None:
+        request = messages.encode(messages.ViewQuery(stamp_ns=stamp_ns, after=after))
         for reply in querier.get(payload=request):
             if reply.ok is None:
                 return None
