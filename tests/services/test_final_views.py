@@ -136,7 +136,7 @@ def test_a_set_that_overtook_its_own_info_waits_and_ends_as_if_in_order(stream: 
     feed_until(late, stream, end, done=done_l)
     a, b = ordered.run, late.run
     assert a is not None and b is not None
-    sa, sb = a.filter.state, b.filter.state  # type: ignore[union-attr]
+    sa, sb = a.filter.state, b.filter.state
     assert sa is not None and sb is not None
     assert np.array_equal(sa.X_PO, sb.X_PO) and np.array_equal(sa.P, sb.P)
 

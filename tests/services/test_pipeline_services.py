@@ -451,9 +451,12 @@ def test_extracted_features_render_the_view_fusion_answers(pipeline: Pipeline,
     # emulated latency), to the last bit, whatever the processes' timing.
     assert "query_not_ready" not in last["fusion-x"].rejected
     offline: dict[int, messages.GraspEstimate] = {}
+
+    def keep(_mode: Mode, est: messages.GraspEstimate) -> None:
+        offline[est.stamp_ns] = est
+
     evaluate_recording(REPO / "recordings" / "water.mcap", [Mode.JOINTS_TORQUE_FEATURES],
-                       duration_s=6.0, vision_latency_ms=0.0,
-                       sink=lambda _m, est: offline.setdefault(est.stamp_ns, est))
+                       duration_s=6.0, vision_latency_ms=0.0, sink=keep)
     published: dict[int, messages.GraspEstimate] = {}
     for rec in RecordingReader(tmp_path / "water-pipeline.mcap").messages(
             keys=[f"{NS}/eval/joints+torque+features/estimate"]):
