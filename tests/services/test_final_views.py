@@ -151,7 +151,7 @@ def test_an_image_that_overtook_its_own_info_waits_for_it(stream: Stream) -> Non
     infos = {i.stamp_ns: i for i in stream.infos}
     images = stream.images[:5]
     for image in images:
-        ordered.on_camera_info(CAM, infos[image.stamp_ns])
+        assert list(ordered.on_camera_info(CAM, infos[image.stamp_ns])) == []
         want, _ = ordered.on_image(CAM, image)
         if image is images[3]:
             got, reason = late.on_image(CAM, image)  # its info is late
@@ -206,5 +206,25 @@ def test_a_held_query_is_answered_when_ready_or_after_its_longest_wait() -> None
             late = [r.ok.payload.to_bytes() for r in got if r.ok is not None]
             assert late == [b"late:2"] and time.perf_counter() - t0 >= 0.3
             assert shell.counters.snapshot()[2].get("query_not_ready") == 1
+            # held when the service stops: an error reply, not the querier's timeout
+            shell.queryable("q/never", lambda p: p, ready=lambda _p: False, max_wait_s=60.0)
+            time.sleep(0.3)
+            errors: list[str] = []
+
+            def on_error(r: object) -> None:
+                err = getattr(r, "err", None)
+                if err is not None:
+                    errors.append(err.payload.to_string())
+
+            client.get(f"{args.namespace}/q/never", on_error, payload=b"3", timeout=30.0)
+            t0 = time.perf_counter()
+            while shell.held_queries == 0 and time.perf_counter() - t0 < 5.0:
+                time.sleep(0.01)
+            assert shell.held_queries == 1
+            shell.__exit__(None, None, None)
+            t0 = time.perf_counter()
+            while not errors and time.perf_counter() - t0 < 5.0:
+                time.sleep(0.01)
+            assert errors == ["the service is stopping"]
         finally:
             client.close()

@@ -200,6 +200,7 @@ class ServiceShell:
     def __exit__(self, *exc: object) -> None:
         self.state = "stopping"
         if self._session is not None:
+            self._drop_held("the service is stopping")
             try:
                 self._publish_status()
             except zenoh.ZError:
@@ -256,6 +257,8 @@ class ServiceShell:
         ``max_wait_s`` as it stands then (counted under ``rejected`` as ``query_not_ready``)."""
         full = self.key(suffix)
         lock = threading.Lock()  # a core owns workspaces: one answer at a time
+        if max_wait_s <= 0.0:
+            ready = None  # nothing to wait for
 
         def on_query(query: zenoh.Query) -> None:
             t = time.perf_counter()
@@ -284,24 +287,39 @@ class ServiceShell:
         now = time.perf_counter() if now is None else now
         with self._held_lock:
             keep: list[_HeldQuery] = []
+            remaining = list(self._held)
+            try:
+                while remaining:
+                    h = remaining.pop(0)
+                    try:
+                        late = now >= h.deadline
+                        if not late and not h.ready(h.payload):
+                            keep.append(h)
+                            continue
+                        with h.lock:
+                            reply = h.answer(h.payload)
+                    except Exception as exc:  # one query's error, not the loop's
+                        self._reply_error(h.key, h.query, exc)
+                    else:
+                        if late:
+                            self.counters.reject("query_not_ready")
+                            log.warning("%s: answered after %.2f s without waiting further",
+                                        h.key, now - h.t_recv)
+                        self._reply(h.key, h.query, reply, h.t_recv)
+                    h.query.drop()  # the final reply: the querier stops waiting
+            finally:  # a reply that failed (the session closing) loses only its own query
+                self._held = keep + remaining
+
+    def _drop_held(self, reason: str) -> None:
+        """Answer every held query with an error (the service is stopping)."""
+        with self._held_lock:
             for h in self._held:
                 try:
-                    late = now >= h.deadline
-                    if not late and not h.ready(h.payload):
-                        keep.append(h)
-                        continue
-                    with h.lock:
-                        reply = h.answer(h.payload)
-                except (ValueError, messages.MessageError) as exc:
-                    self._reply_error(h.key, h.query, exc)
-                else:
-                    if late:
-                        self.counters.reject("query_not_ready")
-                        log.warning("%s: answered after %.2f s without waiting further",
-                                    h.key, now - h.t_recv)
-                    self._reply(h.key, h.query, reply, h.t_recv)
-                h.query.drop()  # the final reply: the querier stops waiting
-            self._held = keep
+                    h.query.reply_err(reason)
+                    h.query.drop()
+                except zenoh.ZError:
+                    pass
+            self._held = []
 
     @property
     def held_queries(self) -> int:

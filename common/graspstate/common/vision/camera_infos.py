@@ -79,22 +79,42 @@ class CameraInfos:
 
 
 class InfoPairing:
-    """Per camera, whether its infos come one per image at the image's stamp (learned from the
-    last item paired). While they do, an item (image or feature set) stamped after the camera's
-    newest info waits for an info at or after its stamp (:meth:`wait`); once an item finds no
-    info at its exact stamp (a driver that publishes the info once, or rarely), items go on with
-    the latest info before them. The first item of a camera does not wait."""
+    """Per camera, whether its infos come one per image at the image's stamp. While they do, an
+    item (image or feature set) stamped after the camera's newest info waits for an info at or
+    after its stamp (:meth:`wait`), at most ``max_wait_s`` of the consumer's own clock (its newest
+    joint state, or image); then it goes on with the latest info before it.
 
-    def __init__(self) -> None:
+    Learned both ways: an item that found an info at its very stamp, or an info that arrives
+    stamped as an item seen shortly before (a driver that sends the image first), makes the
+    camera paired; an item that went on without one (the info published once or rarely, or
+    lost) makes it unpaired. So a driver whose infos come once, or rarely, costs at most one
+    bounded wait per info, and the first items of a camera do not wait."""
+
+    def __init__(self, max_wait_s: float = 0.5, remembered: int = 8) -> None:
+        self.max_wait_ns = round(max_wait_s * 1e9)
         self._paired: dict[str, bool] = {}
+        self._seen: dict[str, deque[int]] = {}  # the last item stamps of each camera
+        self._remembered = remembered
 
-    def wait(self, infos: CameraInfos, camera_id: str, stamp_ns: int) -> bool:
-        """Whether the item at ``stamp_ns`` should wait for its camera's info."""
-        return self._paired.get(camera_id, False) and not infos.settled(camera_id, stamp_ns)
+    def wait(self, infos: CameraInfos, camera_id: str, stamp_ns: int, now_ns: int) -> bool:
+        """Whether the item at ``stamp_ns`` should wait for its camera's info, the consumer's
+        clock at ``now_ns`` (ns, the same clock as the stamps)."""
+        seen = self._seen.setdefault(camera_id, deque(maxlen=self._remembered))
+        if stamp_ns not in seen:
+            seen.append(stamp_ns)
+        return (self._paired.get(camera_id, False) and not infos.settled(camera_id, stamp_ns)
+                and now_ns - stamp_ns < self.max_wait_ns)
+
+    def info(self, camera_id: str, info_stamp_ns: int) -> None:
+        """An info of ``camera_id`` arrived: stamped as a recent item, the camera is paired."""
+        if info_stamp_ns in self._seen.get(camera_id, ()):
+            self._paired[camera_id] = True
 
     def used(self, infos: CameraInfos, camera_id: str, stamp_ns: int) -> None:
         """The item at ``stamp_ns`` was paired with the camera's info in force then."""
         self._paired[camera_id] = infos.has_stamp(camera_id, stamp_ns)
 
     def reset(self) -> None:
+        """A new run: nothing learned."""
         self._paired.clear()
+        self._seen.clear()

@@ -129,6 +129,7 @@ class FusionCore:
             filt = GraspEKF(hand, obj, scene, self.mode, self.config, contacts=source,
                             contact_messages=self.contact_messages)
         self.run = _Run(scene, hand, obj, filt)
+        self._pairing.reset()  # the new run's camera may pair its infos otherwise
         # An info or a feature set of the new run may have overtaken its SceneInit.
         self._cameras.keep_since(scene.stamp_ns)
         self._pending = [fs for fs in self._pending if fs.stamp_ns >= scene.stamp_ns]
@@ -169,7 +170,7 @@ class FusionCore:
         assert self.run is not None
         newest = self.run.newest_js_ns
         return (newest is None or fs.stamp_ns > newest
-                or self._pairing.wait(self._cameras, fs.camera, fs.stamp_ns))
+                or self._pairing.wait(self._cameras, fs.camera, fs.stamp_ns, newest))
 
     def _fuse_due(self) -> list[GraspEstimate]:
         """Fuse the waiting sets that need not wait any more, in stamp order; their estimates."""
@@ -186,6 +187,7 @@ class FusionCore:
         """Keep ``info`` for ``camera_id`` (the image key without its last chunk); what the sets
         that waited for it gave."""
         if self._cameras.add(camera_id, info):
+            self._pairing.info(camera_id, info.stamp_ns)
             return Handled(self._fuse_due() if self.run is not None else [])
         if info == self._cameras.newest(camera_id):
             return Handled()
@@ -246,13 +248,15 @@ class FusionCore:
         return self._cameras.camera(camera_id, stamp_ns)
 
     def view_ready(self, query: ViewQuery) -> bool:
-        """Whether the view for ``query`` is final (module docstring): no run (the answer is
-        "not found" either way), or the joint states at or past ``query.stamp_ns`` and every set
-        of ``query.after`` of a source this mode fuses handled (or older than the history,
-        where it could not change the view any more)."""
+        """Whether the view for ``query`` is final (module docstring): no run, or a stamp before
+        it (the answer is "not found" either way), or the joint states at or past
+        ``query.stamp_ns`` and every set of ``query.after`` of a source this mode fuses handled
+        (or older than the history, where it could not change the view any more)."""
         run = self.run
         if run is None or not isinstance(run.filter, GraspEKF):
             return True
+        if query.stamp_ns < run.scene.stamp_ns:
+            return True  # of an earlier run (its answer: not found)
         if run.newest_js_ns is None or run.newest_js_ns < query.stamp_ns:
             return False
         oldest = run.newest_js_ns - round(self.config.history_s * 1e9)

@@ -9,7 +9,7 @@ state, and again, flagged ``corrected``, for every joint state a late feature se
 last estimate published for a stamp is the best one). Queryable: ``fusion/view`` answers a
 ViewQuery with the estimate in force at an image's capture time (for the vision service's
 rendered view) once that view is final: the joint states have reached the capture time and
-the feature sets the query names have arrived (``--view-wait`` at most;
+the feature sets the query names have been handled (``--view-wait`` at most, 0: no wait;
 :meth:`~graspstate.services.fusion.core.FusionCore.view_ready`). Status
 ``NS/status/<node>``, progress ``NS/progress/<node>``, liveliness ``NS/health/<node>``.
 
@@ -84,7 +84,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--view-wait", type=float, default=1.0, metavar="S",
                         help="how long a view query may wait for the joint states and the "
                              "feature sets it names before it is answered as things stand "
-                             "(default: %(default)s s; below the vision stage's "
+                             "(default: %(default)s s, 0: no wait; below the vision stage's "
                              "--query-timeout)")
     add_key_arguments(parser, INPUTS, OUTPUTS)
 
@@ -108,8 +108,8 @@ def run(args: argparse.Namespace) -> int:
         config: EkfConfig = args.estimator_config or EkfConfig()
         if not args.query_timeout > 0:
             raise ValueError(f"--query-timeout is {args.query_timeout}, expected > 0")
-        if not args.view_wait >= 0:
-            raise ValueError(f"--view-wait is {args.view_wait}, expected >= 0")
+        if not 0 <= args.view_wait < float("inf"):
+            raise ValueError(f"--view-wait is {args.view_wait}, expected a finite S >= 0")
         with ServiceShell(args, "fusion") as shell:
             return _serve(args, shell, mode, config)
     except (ValueError, ShellError) as exc:
@@ -133,8 +133,14 @@ def _serve(args: argparse.Namespace, shell: ServiceShell, mode: Mode, config: Ek
 
     def view_ready(payload: bytes) -> bool:
         query = messages.decode(messages.ViewQuery, payload)
-        with lock:
+        # Not blocking: on a Zenoh thread this must not wait out a step (its contact replies
+        # may need that very thread); a busy core holds the query, the main loop answers it.
+        if not lock.acquire(blocking=False):
+            return False
+        try:
             return core.view_ready(query)
+        finally:
+            lock.release()
 
     keys = {name: shell.key(getattr(args, f"input_{name}"))
             for name in ("joint_state", "scene", "camera_info", "features")}

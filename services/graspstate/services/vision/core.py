@@ -79,6 +79,7 @@ class VisionCore:
         self._contours: ContourFeatureSource | None = None
         self._infos = CameraInfos(history_s)
         self._pairing = InfoPairing()
+        self._newest_image: dict[str, int] = {}  # camera -> its newest image stamp (ns)
         self.max_waiting = 30
         self._waiting: deque[tuple[str, Image]] = deque(maxlen=self.max_waiting)
         self._seq = 0
@@ -100,6 +101,7 @@ class VisionCore:
         self.scene = None
         self._published = {}
         self._pairing.reset()
+        self._newest_image = {}
         try:
             obj = object_named(scene.object_model)
             hand = hand_named(scene.hand_model) if "extracted" in self.sources else None
@@ -117,18 +119,31 @@ class VisionCore:
 
     def on_camera_info(self, camera_id: str, info: CameraInfo) -> Iterator[FeatureSet]:
         """Keep ``info``; the sets of the images that were waiting for it (as :meth:`retry`)."""
-        return self.retry() if self._infos.add(camera_id, info) else iter(())
+        if not self._infos.add(camera_id, info):
+            return iter(())
+        self._pairing.info(camera_id, info.stamp_ns)
+        return self.retry()
+
+    def saw_image(self, camera_id: str, stamp_ns: int) -> None:
+        """An image of ``camera_id`` stamped ``stamp_ns`` arrived: the clock an image waiting for
+        its info is measured on (camera_infos.InfoPairing). Call :meth:`retry` next, then
+        :meth:`on_image`."""
+        self._newest_image[camera_id] = max(stamp_ns, self._newest_image.get(camera_id, stamp_ns))
 
     def retry(self) -> Iterator[FeatureSet]:
         """Process the waiting images that can be processed now (oldest first), lazily: the
         caller publishes an image's sets before the next image is processed, whose view query
         names them (module docstring)."""
-        waiting, self._waiting = list(self._waiting), deque(maxlen=self.max_waiting)
-        for camera_id, image in waiting:
-            sets, reason = self.on_image(camera_id, image)
-            yield from sets
-            if reason is not None:
-                log.debug("image %d of %s: %s", image.stamp_ns, camera_id, reason)
+        waiting, self._waiting = deque(self._waiting), deque(maxlen=self.max_waiting)
+        try:
+            while waiting:
+                camera_id, image = waiting.popleft()
+                sets, reason = self.on_image(camera_id, image)
+                yield from sets
+                if reason is not None:
+                    log.debug("image %d of %s: %s", image.stamp_ns, camera_id, reason)
+        finally:  # stopped early (an error, a caller that stopped iterating): keep the rest
+            self._waiting.extend(waiting)
 
     def camera(self, camera_id: str, stamp_ns: int) -> PinholeCamera | None:
         """The camera as its latest info at or before ``stamp_ns`` describes it."""
@@ -140,7 +155,9 @@ class VisionCore:
         another order than they were sent) waits for them: up to ``max_waiting`` images, the
         oldest dropped first (``no_scene``, ``no_camera_info``)."""
         camera = None if self.scene is None else self.camera(camera_id, image.stamp_ns)
-        if camera is not None and self._pairing.wait(self._infos, camera_id, image.stamp_ns):
+        self.saw_image(camera_id, image.stamp_ns)
+        if camera is not None and self._pairing.wait(self._infos, camera_id, image.stamp_ns,
+                                                     self._newest_image[camera_id]):
             camera = None  # its own info is on its way (camera_infos.InfoPairing)
         if camera is None:
             dropped = len(self._waiting) == self._waiting.maxlen

@@ -97,7 +97,11 @@ def _serve(args: argparse.Namespace, shell: ServiceShell, sources: tuple[str, ..
                         continue
                     image = messages.decode(messages.Image, item.data)
                     stamp = image.stamp_ns
-                    sets, rejected = core.on_image(item.key.rsplit("/", 1)[0], image)
+                    camera_id = item.key.rsplit("/", 1)[0]
+                    core.saw_image(camera_id, stamp)  # images waiting for their info go first
+                    for fs in core.retry():
+                        shell.publish(features, fs)
+                    sets, rejected = core.on_image(camera_id, image)
                     for fs in sets:
                         shell.publish(features, fs)
                 elif item.key == info_key:
