@@ -28,7 +28,7 @@ from graspstate.common.vision.recorded_features import tag_feature_sets
 from graspstate.services.fusion.core import FusionCore
 from graspstate.services.shell import ServiceShell
 from graspstate.services.vision.core import VisionCore
-from tests.helpers import endpoint, free_port
+from tests.helpers import endpoint, free_port, wait_until
 
 KETCHUP = Path(__file__).resolve().parents[2] / "recordings" / "ketchup.mcap"
 CAM = "graspstate/camera"
@@ -179,27 +179,24 @@ def test_a_held_query_is_answered_when_ready_or_after_its_longest_wait() -> None
         client = transport.open_session(transport.transport_args(connect=[ep]))
         try:
             time.sleep(0.5)  # the client's routes
-            replies: list[bytes] = []
+            replies: list[str] = []
 
             def on_reply(r: object) -> None:
-                ok = getattr(r, "ok", None)
-                if ok is not None:
-                    replies.append(ok.payload.to_bytes())
+                ok, err = getattr(r, "ok", None), getattr(r, "err", None)
+                replies.append(ok.payload.to_string() if ok is not None else
+                               "error: " + err.payload.to_string())  # type: ignore[union-attr]
 
             client.get(f"{args.namespace}/q/ready", on_reply, payload=b"1", timeout=10.0)
-            time.sleep(0.3)
+            wait_until(lambda: shell.held_queries == 1, 5.0, "the query held")
             shell.answer_held()
             assert replies == [] and shell.held_queries == 1  # not ready: still held
             ready["go"] = True
             shell.answer_held()
-            t0 = time.perf_counter()
-            while not replies and time.perf_counter() - t0 < 5.0:
-                time.sleep(0.01)
-            assert replies == [b"answer:1"] and shell.held_queries == 0
+            wait_until(lambda: replies, 5.0, "the reply")
+            assert replies == ["answer:1"] and shell.held_queries == 0
             t0 = time.perf_counter()
             got = client.get(f"{args.namespace}/q/late", payload=b"2", timeout=10.0)
-            while shell.held_queries == 0 and time.perf_counter() - t0 < 5.0:
-                time.sleep(0.01)
+            wait_until(lambda: shell.held_queries == 1, 5.0, "the query held")
             while shell.held_queries and time.perf_counter() - t0 < 5.0:
                 shell.answer_held()
                 time.sleep(0.02)
@@ -208,23 +205,12 @@ def test_a_held_query_is_answered_when_ready_or_after_its_longest_wait() -> None
             assert shell.counters.snapshot()[2].get("query_not_ready") == 1
             # held when the service stops: an error reply, not the querier's timeout
             shell.queryable("q/never", lambda p: p, ready=lambda _p: False, max_wait_s=60.0)
-            time.sleep(0.3)
-            errors: list[str] = []
-
-            def on_error(r: object) -> None:
-                err = getattr(r, "err", None)
-                if err is not None:
-                    errors.append(err.payload.to_string())
-
-            client.get(f"{args.namespace}/q/never", on_error, payload=b"3", timeout=30.0)
-            t0 = time.perf_counter()
-            while shell.held_queries == 0 and time.perf_counter() - t0 < 5.0:
-                time.sleep(0.01)
-            assert shell.held_queries == 1
+            time.sleep(0.3)  # the client's route to it
+            replies.clear()
+            client.get(f"{args.namespace}/q/never", on_reply, payload=b"3", timeout=30.0)
+            wait_until(lambda: shell.held_queries == 1, 5.0, "the query held")
             shell.__exit__(None, None, None)
-            t0 = time.perf_counter()
-            while not errors and time.perf_counter() - t0 < 5.0:
-                time.sleep(0.01)
-            assert errors == ["the service is stopping"]
+            wait_until(lambda: replies, 5.0, "the error reply")
+            assert replies == ["error: the service is stopping"]
         finally:
             client.close()

@@ -52,14 +52,19 @@ def end_ns(reader: RecordingReader, duration_s: float | None) -> int | None:
     return channels[js_key].first_ns + round(duration_s * 1e9)
 
 
-def read_estimates(path: Path | str, end: int | None = None) -> Estimates:
-    """The estimates recorded in ``path`` (an ``eval --record`` output or a recording with
-    estimate channels), in time order, up to ``end`` ns; RecordingError when it has none."""
-    reader = RecordingReader(path)
+def _estimate_keys_of(reader: RecordingReader, path: Path | str) -> list[str]:
     keys = estimate_keys(reader)
     if not keys:
         raise RecordingError(f"{path}: no estimate channels (NS/eval/<mode>/estimate, "
                              "NS/fusion/estimate)")
+    return keys
+
+
+def read_estimates(path: Path | str, end: int | None = None) -> Estimates:
+    """The estimates recorded in ``path`` (an ``eval --record`` output or a recording with
+    estimate channels), in time order, up to ``end`` ns; RecordingError when it has none."""
+    reader = RecordingReader(path)
+    keys = _estimate_keys_of(reader, path)
     out: Estimates = []
     for rec in reader.messages(keys=keys, end_ns=end):
         if isinstance(rec.message, GraspEstimate):
@@ -154,10 +159,7 @@ def read_latest_estimates(path: Path | str, end: int | None = None) -> Estimates
     """:func:`latest_estimates` of :func:`read_estimates` (same arguments, same errors), decoding
     in full only the estimates it returns."""
     reader = RecordingReader(path)
-    keys = estimate_keys(reader)
-    if not keys:
-        raise RecordingError(f"{path}: no estimate channels (NS/eval/<mode>/estimate, "
-                             "NS/fusion/estimate)")
+    keys = _estimate_keys_of(reader, path)
     out: Estimates = []
     for rec in _last_of_each(reader, keys, end).values():
         est = _decoded(path, rec)
