@@ -799,7 +799,7 @@ def example(kind: type[M], stamp_ns: int = 1_000_000_000, seq: int = 0) -> M:
         },
         "TorqueForces": {"accepted": [True], "forces_N": [0.0, 0.0, 2.0]},
         "ViewQuery": {"after": [FeatureSetRef(source="extracted", camera="graspstate/camera",
-                                              stamp_ns=stamp_ns - 100_000_000)]},
+                                              stamp_ns=max(0, stamp_ns - 100_000_000))]},
         "EstimateView": {
             "mode": "joints+torque+features", "found": True,
             "X_PO": pose.matrix().ravel().tolist(), "q_rad": [0.1, -0.2],
