@@ -152,8 +152,9 @@ class VisionCore:
     def on_image(self, camera_id: str, image: Image) -> tuple[list[FeatureSet], str | None]:
         """The feature sets of ``image`` and, if it could not be used, why. An image that comes
         before its run's SceneInit or its camera's info (samples of different keys may arrive in
-        another order than they were sent) waits for them: up to ``max_waiting`` images, the
-        oldest dropped first (``no_scene``, ``no_camera_info``)."""
+        another order than they were sent), or, while the camera's infos come one per image,
+        before its own info (camera_infos.InfoPairing), waits for them: up to ``max_waiting``
+        images, the oldest dropped first (``no_scene``, ``no_camera_info``)."""
         camera = None if self.scene is None else self.camera(camera_id, image.stamp_ns)
         self.saw_image(camera_id, image.stamp_ns)
         if camera is not None and self._pairing.wait(self._infos, camera_id, image.stamp_ns,
