@@ -66,7 +66,7 @@ from graspstate.common.log import get_logger
 from graspstate.common.models.hand import HandModel, resolve_hand_urdf
 from graspstate.common.models.objects import ObjectModel
 from graspstate.common.monte_carlo import MonteCarloResult, monte_carlo
-from graspstate.common.prediction_audit import audit_prediction, format_audits, pooled
+from graspstate.common.prediction_audit import audit_prediction, format_audits, with_pooled
 from graspstate.common.progress import Progress
 from graspstate.common.recording import RecordingWriter
 from graspstate.common.torque_audit import audit_torque_contacts
@@ -294,8 +294,7 @@ def _run_prediction_audit(args: argparse.Namespace, modes: tuple[Mode, ...],
             print(f"graspstate eval: {text}".replace("\n", " "), file=sys.stderr)
             return 2
     if args.json:
-        rows = [*audits, pooled(audits)] if len(audits) > 1 else audits
-        print(json.dumps({"prediction_audit": [a.to_json() for a in rows]}))
+        print(json.dumps({"prediction_audit": [a.to_json() for a in with_pooled(audits)]}))
         return 0
     print("\n".join(format_audits(audits)))
     return 0

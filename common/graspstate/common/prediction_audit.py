@@ -135,6 +135,11 @@ def pooled(audits: Iterable[PredictionAudit], name: str = "all") -> PredictionAu
     return out
 
 
+def with_pooled(audits: list[PredictionAudit]) -> list[PredictionAudit]:
+    """``audits`` and, when there are several, their :func:`pooled` audit last."""
+    return [*audits, pooled(audits)] if len(audits) > 1 else audits
+
+
 def motion(X_a: F64, X_b: F64) -> tuple[F64, F64]:
     """The motion from pose ``X_a`` to ``X_b`` (4x4, P): origin translation (m) and rotation
     vector of ``R_b R_a^T`` (rad), both in P."""
@@ -273,7 +278,7 @@ def _audit_estimator(out: PredictionAudit, scene: SceneInit, gts: list[GroundTru
 
 def format_audits(audits: list[PredictionAudit]) -> list[str]:
     """Report lines: per recording and pooled, each kind's cos / gain / residual per part."""
-    rows = [*audits, pooled(audits)] if len(audits) > 1 else audits
+    rows = with_pooled(audits)
     lines = [f"{'recording':<28}{'kind':<11}{'intervals':>10}  translation cos/gain/resid"
              "   rotation cos/gain/resid"]
     for a in rows:
